@@ -1,0 +1,54 @@
+#!/usr/bin/env python
+"""Build D4RL-style datasets (random, expert, medium-replay, medium, medium-expert) for MuJoCo v5 tasks.
+
+Resumable: finished datasets are skipped, the SAC run resumes from its checkpoint. Data go to the cache dir
+(``$TORCHRL_MLIRL_DATA`` or ``~/.cache/torchrl_mlirl/datasets``); manifests are copied to
+``benchmarks/datasets/<task>.json``.
+
+    python scripts/build_datasets.py --tasks hopper --experts ../shared/experts
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import torch
+
+from torchrl_mlirl.data.build import DATASET_TYPES, BuildConfig, build_task, default_cache_dir
+from torchrl_mlirl.trainers.sac import OnlineSACConfig
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--tasks", nargs="+", default=["hopper", "halfcheetah", "walker2d"])
+    p.add_argument("--experts", required=True, help="folder holding <task>_*.npz expert actors (or one .npz)")
+    p.add_argument("--cache-dir", default=None, help=f"dataset root (default {default_cache_dir()})")
+    p.add_argument("--manifest-dir", default="benchmarks/datasets", help="where to copy manifests ('' to skip)")
+    p.add_argument("--stages", nargs="+", default=list(DATASET_TYPES), choices=DATASET_TYPES)
+    p.add_argument("--expert-size", type=int, default=200_000)
+    p.add_argument("--medium-size", type=int, default=200_000)
+    p.add_argument("--random-size", type=int, default=200_000)
+    p.add_argument("--target-fraction", type=float, default=1 / 3)
+    p.add_argument("--sac-frames", type=int, default=1_000_000, help="upper bound of the SAC run's env steps")
+    p.add_argument("--sac-eval-every", type=int, default=5_000)
+    p.add_argument("--sac-eval-episodes", type=int, default=5)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
+    a = p.parse_args(argv)
+    if a.threads:
+        torch.set_num_threads(a.threads)
+    sac = OnlineSACConfig(eval_every=a.sac_eval_every, eval_episodes=a.sac_eval_episodes, num_threads=a.threads)
+    cfg = BuildConfig(expert_size=a.expert_size, medium_size=a.medium_size, random_size=a.random_size,
+                      target_fraction=a.target_fraction, sac_total_frames=a.sac_frames, sac=sac, seed=a.seed,
+                      stages=tuple(a.stages))
+    for task in a.tasks:
+        m = build_task(task, a.experts, a.cache_dir, cfg, manifest_dir=a.manifest_dir or None)
+        sizes = {k: v["size"] for k, v in m["datasets"].items()}
+        print(f"{task}: {sizes}; medium policy: {m.get('medium_policy', {}).get('return_stochastic')}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,128 @@
+import pytest
+import torch
+from torchrl.collectors import Collector
+from torchrl.envs import Compose, StepCounter, TransformedEnv
+from torchrl.envs.utils import check_env_specs
+
+from torchrl_mlirl.envs import EnsembleModelEnv, LearnedReward, UncertaintyPenalty
+from torchrl_mlirl.envs.termination import hopper_termination, walker2d_termination
+from torchrl_mlirl.modules import GaussianEnsemble, make_reward_model, make_sac_actor
+
+
+def hopper_starts(n=64):
+    s = torch.randn(n, 11) * 0.01
+    s[:, 0] = 1.25
+    return s
+
+
+def in_set(x, states):
+    """Whether every row of x equals some row of states exactly."""
+    return bool(((x[:, None] - states[None]).abs().amax(-1) == 0).any(1).all())
+
+
+def drifting_model(dz=-0.2, members=3):
+    """A model whose mean Δs lowers the height by ``dz`` per step, with tiny noise."""
+    m = GaussianEnsemble(11, 3, num_members=members, num_elites=2, hidden=(16,))
+    with torch.no_grad():
+        for p in m.parameters():
+            p.zero_()
+        m.mean_head.bias[..., 0] = dz
+        m.logvar_head.bias.fill_(-20.0)
+        m.max_logvar.fill_(0.5)
+        m.min_logvar.fill_(-20.0)
+    return m
+
+
+def test_check_env_specs_alone_and_wrapped():
+    model = GaussianEnsemble(11, 3, num_members=3, num_elites=2, hidden=(16,))
+    env = EnsembleModelEnv(model, hopper_starts(), [8], termination="hopper", member_stats=True)
+    check_env_specs(env)
+    wrapped = TransformedEnv(env, Compose(LearnedReward(make_reward_model(11, 3)),
+                                          UncertaintyPenalty("ensemble_var", 0.5), StepCounter(5)))
+    check_env_specs(wrapped)
+
+
+def test_reset_draws_from_start_states_and_set_state():
+    starts = hopper_starts(10)
+    env = EnsembleModelEnv(drifting_model(), starts, [32], termination="hopper", seed=0)
+    obs = env.reset()["observation"]
+    assert in_set(obs, starts)
+    given = hopper_starts(32) + 5.0
+    from tensordict import TensorDict
+    out = env.reset(TensorDict(observation=given, batch_size=[32]), set_state=True)
+    assert torch.equal(out["observation"], given)
+
+
+def test_rollouts_terminate_where_termination_fn_says():
+    env = EnsembleModelEnv(drifting_model(dz=-0.2), hopper_starts(), [16], termination="hopper", seed=0)
+    td = env.rollout(3, break_when_any_done=False)
+    z = td["next", "observation"][..., 0]
+    assert torch.allclose(z[:, 0], torch.full((16,), 1.05), atol=1e-2)
+    # height 1.25 → 1.05 → 0.85 → 0.65: the third step ends every rollout (z < 0.7), not earlier.
+    assert torch.equal(td["next", "terminated"].squeeze(-1), torch.tensor([[False, False, True]] * 16))
+    assert torch.equal(td["next", "terminated"], hopper_termination(td["next", "observation"]))
+
+
+def test_termination_matches_on_random_model_and_walker():
+    torch.manual_seed(0)
+    model = GaussianEnsemble(17, 6, num_members=3, num_elites=2, hidden=(16,))
+    starts = torch.randn(64, 17) * 0.3
+    starts[:, 0] = 1.2
+    env = EnsembleModelEnv(model, starts, [64], termination="walker2d", seed=1)
+    td = env.rollout(6, break_when_any_done=False)
+    assert torch.equal(td["next", "terminated"], walker2d_termination(td["next", "observation"]))
+    assert td["next", "terminated"].any() and not td["next", "terminated"].all()
+
+
+def test_collector_auto_resets_from_start_states():
+    starts = hopper_starts(20)
+    env = EnsembleModelEnv(drifting_model(-0.3), starts, [8], termination="hopper", seed=0)
+    collector = Collector(env, make_sac_actor(11, 3), frames_per_batch=8 * 6, total_frames=-1,
+                          auto_register_policy_transforms=False)
+    data = next(iter(collector))
+    collector.shutdown()
+    done = data["next", "done"].squeeze(-1)
+    assert done[:, 1].all()  # 1.25 → 0.95 → 0.65
+    after = data["observation"][:, 2]  # the step after a done starts from a fresh start state
+    assert in_set(after, starts)
+
+
+def test_exploding_predictions_end_rollouts_without_nan():
+    model = drifting_model(dz=1e6)  # Δz = 1e6: beyond max_abs_state
+    env = EnsembleModelEnv(model, hopper_starts(), [4], termination="never", max_abs_state=1e3)
+    td = env.rollout(2, break_when_any_done=False)
+    assert td["next", "terminated"][:, 0].all()
+    assert torch.isfinite(td["next", "observation"]).all()
+    assert torch.equal(td["next", "observation"][:, 0], td["observation"][:, 0])
+    with torch.no_grad():
+        model.mean_head.bias[..., 0] = float("nan")
+    td = env.rollout(1, break_when_any_done=False)
+    assert td["next", "terminated"].all() and torch.isfinite(td["next", "observation"]).all()
+    assert all(torch.isfinite(v).all() for v in td["next", "uncertainty"].values())
+
+
+def test_bad_inputs():
+    model = drifting_model()
+    with pytest.raises(ValueError, match=r"start_states must be \[N, 11\]"):
+        EnsembleModelEnv(model, torch.zeros(5, 10), [4])
+    bad = hopper_starts()
+    bad[3, 1] = float("nan")
+    with pytest.raises(ValueError, match="NaN"):
+        EnsembleModelEnv(model, bad, [4])
+    with pytest.raises(ValueError, match="use_model_reward"):
+        EnsembleModelEnv(model, hopper_starts(), [4], use_model_reward=True)
+    with pytest.raises(ValueError, match="unknown uncertainty"):
+        EnsembleModelEnv(model, hopper_starts(), [4], uncertainty_kinds=["foo"])
+
+
+def test_model_reward_head_for_oracle():
+    m = GaussianEnsemble(11, 3, num_members=2, num_elites=1, hidden=(8,), predict_reward=True)
+    with torch.no_grad():
+        for p in m.parameters():
+            p.zero_()
+        m.mean_head.bias[..., -1] = 2.5
+        m.logvar_head.bias.fill_(-20.0)
+        m.min_logvar.fill_(-20.0)
+    env = EnsembleModelEnv(m, hopper_starts(), [4], use_model_reward=True)
+    td = env.rollout(2, break_when_any_done=False)
+    assert torch.allclose(td["next", "reward"], torch.full((4, 2, 1), 2.5), atol=1e-3)

@@ -1,0 +1,89 @@
+"""Atomic, ``weights_only``-safe checkpoint files.
+
+Everything written here is a nested dict of tensors, numbers, strings, lists and ``None``, so it loads with
+``torch.load(path, weights_only=True)``. Writes go to a temporary file in the same folder that is then renamed,
+so an interruption never leaves a half-written checkpoint.
+
+Example:
+    >>> import tempfile, os, torch
+    >>> from torchrl_mlirl.checkpoint import atomic_save, safe_load
+    >>> p = os.path.join(tempfile.mkdtemp(), "ck.pt")
+    >>> atomic_save({"w": torch.ones(2), "step": 3}, p)
+    >>> safe_load(p)["step"]
+    3
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+
+def atomic_save(obj: Any, path: str | os.PathLike) -> None:
+    """``torch.save`` to ``path`` through a temporary file and an atomic rename."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
+    os.close(fd)
+    try:
+        torch.save(obj, tmp)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+
+
+def atomic_write_text(text: str, path: str | os.PathLike) -> None:
+    """Write a text file atomically (JSON results, manifests, Markdown tables)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
+    with os.fdopen(fd, "w") as f:
+        f.write(text)
+    os.replace(tmp, path)
+
+
+def atomic_write_json(obj: Any, path: str | os.PathLike) -> None:
+    atomic_write_text(json.dumps(obj, indent=2, sort_keys=False) + "\n", path)
+
+
+def safe_load(path: str | os.PathLike) -> Any:
+    """``torch.load(path, weights_only=True)`` on CPU."""
+    return torch.load(path, map_location="cpu", weights_only=True)
+
+
+def rng_state() -> dict:
+    """The torch, numpy and python RNG states as ``weights_only``-safe values."""
+    return {
+        "torch": torch.get_rng_state(),
+        "numpy": torch.from_numpy(np.frombuffer(_np_state_bytes(), dtype=np.uint8).copy()),
+        "python": torch.tensor(random.getstate()[1], dtype=torch.int64),
+        "python_version": random.getstate()[0],
+        "python_gauss": random.getstate()[2],
+    }
+
+
+def set_rng_state(state: dict) -> None:
+    torch.set_rng_state(state["torch"])
+    _np_set_state_bytes(state["numpy"].numpy().tobytes())
+    random.setstate((state["python_version"], tuple(state["python"].tolist()), state["python_gauss"]))
+
+
+def _np_state_bytes() -> bytes:
+    name, keys, pos, has_gauss, cached = np.random.get_state()
+    header = np.array([pos, has_gauss], dtype=np.int64).tobytes() + np.array([cached], dtype=np.float64).tobytes()
+    return header + keys.astype(np.uint32).tobytes()
+
+
+def _np_set_state_bytes(b: bytes) -> None:
+    pos, has_gauss = np.frombuffer(b[:16], dtype=np.int64)
+    cached = np.frombuffer(b[16:24], dtype=np.float64)[0]
+    keys = np.frombuffer(b[24:], dtype=np.uint32)
+    np.random.set_state(("MT19937", keys, int(pos), int(has_gauss), float(cached)))

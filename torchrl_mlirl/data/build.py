@@ -1,0 +1,369 @@
+"""A D4RL-style dataset builder for the Gymnasium v5 MuJoCo tasks.
+
+D4RL's recipe (Fu et al. 2020), rebuilt here because nothing can be downloaded on this project's machines:
+
+- ``expert``: rollouts of the (stochastic) expert actor.
+- ``medium-replay``: the replay buffer of an online SAC run stopped when its evaluation return reaches a target
+  (default one third of the expert dataset's mean return).
+- ``medium``: rollouts of that stochastic medium policy.
+- ``medium-expert``: ``medium`` ∪ ``expert``.
+- ``random``: a uniform-random policy.
+
+Every dataset carries the true reward (for scoring and the oracle baseline only), ``terminated``/``truncated``/
+``done`` flags and an ``episode`` id, and is written atomically as a TensorDict memmap folder; a rerun skips what
+exists and resumes the SAC run from its checkpoint. ``manifest.json`` records sizes, returns, seeds, versions and
+the wall-clock of each stage.
+
+Seeds: dataset episodes use env seeds ``>= 1_000_000``; expert demonstrations (``torchrl_mlirl.data.demos``) use
+seeds below that, so the two never share an initial state.
+
+Example (tiny budgets):
+    >>> import tempfile
+    >>> from torchrl_mlirl.data.build import BuildConfig, build_task   # doctest: +SKIP
+    >>> cfg = BuildConfig(expert_size=2000, medium_size=1000, random_size=1000, sac_total_frames=2000)  # doctest: +SKIP
+    >>> manifest = build_task("hopper", "../shared/experts", tempfile.mkdtemp(), cfg)  # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import gymnasium as gym
+import numpy as np
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModuleBase
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+from tqdm.auto import tqdm
+
+from ..checkpoint import atomic_write_json
+from ..tasks import get_task
+from ..trainers.sac import OnlineSACConfig, OnlineSACTrainer
+from .experts import load_expert
+
+DATASET_TYPES = ("random", "expert", "medium-replay", "medium", "medium-expert")
+DATASET_SEED_BASE = 1_000_000
+"""Env seeds of dataset episodes start here; demonstrations use seeds below it."""
+_SEED_OFFSETS = {"expert": 0, "medium": 1_000_000, "random": 2_000_000, "sac": 3_000_000}
+
+
+def default_cache_dir() -> Path:
+    """``$TORCHRL_MLIRL_DATA`` or ``~/.cache/torchrl_mlirl/datasets``."""
+    env = os.environ.get("TORCHRL_MLIRL_DATA")
+    if env:
+        return Path(env)
+    base = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache"))
+    return base / "torchrl_mlirl" / "datasets"
+
+
+@dataclass
+class BuildConfig:
+    expert_size: int = 200_000
+    """Transitions in the ``expert`` dataset (D4RL: 1M)."""
+    medium_size: int = 200_000
+    """Transitions in the ``medium`` dataset (D4RL: 1M)."""
+    random_size: int = 200_000
+    """Transitions in the ``random`` dataset (D4RL: 1M)."""
+    target_fraction: float = 1.0 / 3.0
+    """The SAC run stops when its evaluation return reaches this fraction of the expert dataset's mean return."""
+    target_return: float | None = None
+    """An explicit SAC target return (overrides ``target_fraction``)."""
+    sac_total_frames: int = 1_000_000
+    """Upper bound of the SAC run's environment steps."""
+    sac: OnlineSACConfig = field(default_factory=OnlineSACConfig)
+    """Settings of the online SAC run (its ``target_return``, ``total_frames`` and ``seed`` are set here)."""
+    seed: int = 0
+    """Base seed: SAC, env seeds of every dataset's episodes."""
+    stages: tuple[str, ...] = DATASET_TYPES
+    """Which datasets to build (a subset of ``DATASET_TYPES``; ``medium-expert`` needs both parts)."""
+
+
+# --------------------------------------------------------------------------------------------------- rollouts
+def collect_transitions(
+    env_id: str,
+    act: Callable[[np.ndarray], np.ndarray],
+    num_transitions: int,
+    seed: int,
+    desc: str = "",
+) -> tuple[TensorDict, list[dict]]:
+    """Roll out ``act`` (numpy obs → numpy action) in a fresh ``gym.make(env_id)`` until ``num_transitions``.
+
+    Episode ``i`` is reset with seed ``seed + i``. The last episode is cut at ``num_transitions`` and marked
+    truncated. Returns the TED TensorDict ``[num_transitions]`` (float32) and one record per episode
+    (seed, length, return, whether it ended by itself).
+    """
+    env = gym.make(env_id)
+    obs_dim = env.observation_space.shape[0]
+    act_dim = env.action_space.shape[0]
+    O = np.zeros((num_transitions, obs_dim), np.float32)
+    A = np.zeros((num_transitions, act_dim), np.float32)
+    O2 = np.zeros((num_transitions, obs_dim), np.float32)
+    R = np.zeros((num_transitions, 1), np.float32)
+    TERM = np.zeros((num_transitions, 1), bool)
+    TRUNC = np.zeros((num_transitions, 1), bool)
+    EP = np.zeros((num_transitions,), np.int64)
+    episodes: list[dict] = []
+    n, ep = 0, 0
+    bar = tqdm(total=num_transitions, desc=desc or env_id, unit="step", leave=False)
+    while n < num_transitions:
+        obs, _ = env.reset(seed=seed + ep)
+        start, ret = n, 0.0
+        while True:
+            a = np.asarray(act(obs), np.float32)
+            obs2, r, term, trunc, _ = env.step(a)
+            O[n], A[n], O2[n], R[n, 0], TERM[n, 0], TRUNC[n, 0], EP[n] = obs, a, obs2, r, term, trunc, ep
+            ret += float(r)
+            n += 1
+            obs = obs2
+            if term or trunc or n >= num_transitions:
+                if not (term or trunc):
+                    TRUNC[n - 1, 0] = True
+                episodes.append({"seed": seed + ep, "length": n - start, "return": ret,
+                                 "terminated": bool(term), "complete": bool(term or trunc)})
+                break
+        bar.update(n - start)
+        ep += 1
+    bar.close()
+    env.close()
+    td = TensorDict(
+        {
+            "observation": torch.from_numpy(O),
+            "action": torch.from_numpy(A),
+            "episode": torch.from_numpy(EP),
+            "next": {
+                "observation": torch.from_numpy(O2),
+                "reward": torch.from_numpy(R),
+                "terminated": torch.from_numpy(TERM),
+                "truncated": torch.from_numpy(TRUNC),
+                "done": torch.from_numpy(TERM | TRUNC),
+            },
+        },
+        batch_size=[num_transitions],
+    )
+    return td, episodes
+
+
+def torch_policy_fn(module: torch.nn.Module, stochastic: bool) -> Callable[[np.ndarray], np.ndarray]:
+    """Wrap a module mapping ``obs [D]`` to ``action [A]`` (tensor or TensorDict policy) as numpy → numpy."""
+
+    def act(obs: np.ndarray) -> np.ndarray:
+        with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM if stochastic else ExplorationType.DETERMINISTIC):
+            x = torch.as_tensor(obs, dtype=torch.float32)
+            if isinstance(module, TensorDictModuleBase):
+                return module(TensorDict(observation=x))["action"].numpy()
+            return module(x).numpy()
+
+    return act
+
+
+def episode_stats(episodes: list[dict]) -> dict:
+    """Mean/min/max return and length over episodes that ended by themselves (cut ones are excluded)."""
+    full = [e for e in episodes if e["complete"]] or episodes
+    rets = np.array([e["return"] for e in full])
+    lens = np.array([e["length"] for e in full])
+    return {
+        "num_episodes": len(episodes),
+        "num_complete_episodes": sum(e["complete"] for e in episodes),
+        "return_mean": float(rets.mean()),
+        "return_std": float(rets.std()),
+        "return_min": float(rets.min()),
+        "return_max": float(rets.max()),
+        "length_mean": float(lens.mean()),
+        "terminated_episodes": sum(e["terminated"] for e in episodes),
+    }
+
+
+# --------------------------------------------------------------------------------------------------- storage
+def write_dataset(td: TensorDict, path: Path, info: dict) -> None:
+    """Write ``td`` as a TensorDict memmap folder with an ``info.json``, atomically (temp folder + rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(dir=path.parent, prefix=path.name + ".tmp-"))
+    try:
+        td.memmap(tmp / "data")
+        atomic_write_json(info, tmp / "info.json")
+        if path.exists():
+            shutil.rmtree(path)
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
+def read_dataset(path: Path) -> TensorDict:
+    """Load a folder written by :func:`write_dataset` into memory."""
+    return TensorDict.load_memmap(Path(path) / "data").to_tensordict()
+
+
+def dataset_exists(path: Path) -> bool:
+    return (Path(path) / "info.json").exists() and (Path(path) / "data").exists()
+
+
+def concat_datasets(parts: list[TensorDict]) -> TensorDict:
+    """Concatenate datasets, renumbering ``episode`` so ids stay unique."""
+    out, offset = [], 0
+    for td in parts:
+        td = td.clone()
+        td["episode"] = td["episode"] + offset
+        offset = int(td["episode"].max()) + 1
+        out.append(td)
+    return torch.cat(out, 0)
+
+
+def _versions() -> dict:
+    import gymnasium
+    import mujoco
+    import tensordict
+    import torchrl
+
+    return {"torch": torch.__version__, "torchrl": torchrl.__version__, "tensordict": tensordict.__version__,
+            "gymnasium": gymnasium.__version__, "mujoco": mujoco.__version__}
+
+
+# --------------------------------------------------------------------------------------------------- pipeline
+def build_task(
+    task: str,
+    expert_path: str | os.PathLike,
+    cache_dir: str | os.PathLike | None = None,
+    config: BuildConfig | None = None,
+    manifest_dir: str | os.PathLike | None = None,
+) -> dict:
+    """Build (or complete) the datasets of ``task`` under ``cache_dir/<task>/`` and return the manifest.
+
+    ``manifest_dir``, if given, receives a copy of ``manifest.json`` as ``<task>.json`` (for committing).
+    """
+    cfg = config or BuildConfig()
+    spec = get_task(task)
+    root = Path(cache_dir or default_cache_dir()) / spec.name
+    root.mkdir(parents=True, exist_ok=True)
+    manifest_path = root / "manifest.json"
+    manifest = _read_json(manifest_path) or {"task": spec.name, "env_id": spec.env_id, "datasets": {}, "stages": {}}
+    manifest.update(seed=cfg.seed, versions=_versions(), config=_jsonable(asdict(cfg)), expert_path=str(expert_path))
+    unknown = set(cfg.stages) - set(DATASET_TYPES)
+    if unknown:
+        raise ValueError(f"unknown dataset types {sorted(unknown)}; known: {DATASET_TYPES}")
+
+    def save_manifest():
+        atomic_write_json(manifest, manifest_path)
+        if manifest_dir is not None:
+            atomic_write_json(manifest, Path(manifest_dir) / f"{spec.name}.json")
+
+    def rollout_stage(name: str, act, size: int, extra: dict | None = None):
+        path = root / name
+        if dataset_exists(path):
+            return
+        t0 = time.perf_counter()
+        seed = DATASET_SEED_BASE + _SEED_OFFSETS[name] + cfg.seed * 100_000
+        td, eps = collect_transitions(spec.env_id, act, size, seed, desc=f"{spec.name} {name}")
+        info = {"task": spec.name, "dataset": name, "size": size, "env_seed_start": seed,
+                **episode_stats(eps), **(extra or {})}
+        write_dataset(td, path, {**info, "episodes": eps})
+        manifest["datasets"][name] = info
+        manifest["stages"][name] = {"wall_clock_s": time.perf_counter() - t0}
+        save_manifest()
+
+    need = set(cfg.stages)
+    if "medium-expert" in need:
+        need |= {"medium", "expert"}
+    if "medium" in need or "medium-replay" in need:
+        need |= {"expert"}  # the SAC target is a fraction of the expert dataset's return
+
+    if "random" in need:
+        rng = np.random.default_rng(cfg.seed)
+        rollout_stage("random", lambda o: rng.uniform(-1, 1, spec.act_dim), cfg.random_size, {"policy": "uniform"})
+    if "expert" in need:
+        expert = load_expert(expert_path, spec.name, stochastic=True)
+        rollout_stage("expert", torch_policy_fn(expert, True), cfg.expert_size, {"policy": "expert (stochastic)"})
+
+    if "medium" in need or "medium-replay" in need:
+        expert_ret = manifest["datasets"]["expert"]["return_mean"]
+        target = cfg.target_return if cfg.target_return is not None else cfg.target_fraction * expert_ret
+        sac_cfg = OnlineSACConfig(**{**asdict(cfg.sac), "target_return": target, "total_frames": cfg.sac_total_frames,
+                                     "seed": DATASET_SEED_BASE + _SEED_OFFSETS["sac"] + cfg.seed * 100_000})
+        sac_dir = root / "sac"
+        if not (dataset_exists(root / "medium-replay") and (sac_dir / "medium_policy.pt").exists()):
+            t0 = time.perf_counter()
+            trainer = OnlineSACTrainer(spec.name, sac_cfg, sac_dir)
+            st = trainer.train()
+            if not st["reached_target"]:
+                manifest["stages"]["sac"] = {"status": "target not reached", "frames": st["frames"], "target": target}
+                save_manifest()
+                raise RuntimeError(
+                    f"SAC on {spec.env_id} did not reach {target:.1f} in {st['frames']} steps; raise "
+                    f"sac_total_frames and rerun (it resumes from {sac_dir / 'checkpoint.pt'})"
+                )
+            torch.save(trainer.actor.state_dict(), sac_dir / "medium_policy.pt")
+            last = st["history"][-1]
+            manifest["medium_policy"] = {"target_return": target, "expert_return": expert_ret, **last,
+                                         "sac_frames": st["frames"], "sac_updates": st["updates"],
+                                         "eval_history": st["history"]}
+            manifest["stages"]["sac"] = {"wall_clock_s": st["wall_clock_s"],
+                                         "session_wall_clock_s": time.perf_counter() - t0}
+            if not dataset_exists(root / "medium-replay"):
+                td = trainer.transitions()
+                td["episode"] = _episode_ids(td["next", "done"])
+                eps = _episodes_from(td)
+                info = {"task": spec.name, "dataset": "medium-replay", "size": td.shape[0],
+                        "policy": "SAC replay buffer", **episode_stats(eps)}
+                write_dataset(td, root / "medium-replay", {**info, "episodes": eps})
+                manifest["datasets"]["medium-replay"] = info
+            save_manifest()
+        if "medium" in need and not dataset_exists(root / "medium"):
+            from ..modules.actor_critic import make_sac_actor
+
+            actor = make_sac_actor(spec.obs_dim, spec.act_dim, sac_cfg.num_cells)
+            actor.load_state_dict(torch.load(sac_dir / "medium_policy.pt", weights_only=True))
+            rollout_stage("medium", torch_policy_fn(actor, True), cfg.medium_size, {"policy": "SAC medium (stochastic)"})
+
+    if "medium-expert" in need and not dataset_exists(root / "medium-expert"):
+        t0 = time.perf_counter()
+        td = concat_datasets([read_dataset(root / "medium"), read_dataset(root / "expert")])
+        eps = _episodes_from(td)
+        info = {"task": spec.name, "dataset": "medium-expert", "size": td.shape[0], "policy": "medium ∪ expert",
+                **episode_stats(eps)}
+        write_dataset(td, root / "medium-expert", {**info, "episodes": eps})
+        manifest["datasets"]["medium-expert"] = info
+        manifest["stages"]["medium-expert"] = {"wall_clock_s": time.perf_counter() - t0}
+    save_manifest()
+    return manifest
+
+
+def _episode_ids(done: torch.Tensor) -> torch.Tensor:
+    """Episode id of each row of a contiguous stream whose episodes end at ``done`` rows."""
+    d = done.reshape(-1).long()
+    return torch.cat([torch.zeros(1, dtype=torch.long), d.cumsum(0)[:-1]])
+
+
+def _episodes_from(td: TensorDict, max_episode_steps: int = 1000) -> list[dict]:
+    """Per-episode records of a dataset; an episode is complete if it terminated or hit the time limit."""
+    ep = td["episode"]
+    rew = td["next", "reward"].reshape(-1)
+    term = td["next", "terminated"].reshape(-1)
+    ids, counts = torch.unique_consecutive(ep, return_counts=True)
+    out, start = [], 0
+    for i, c in zip(ids.tolist(), counts.tolist()):
+        sl = slice(start, start + c)
+        out.append({"episode": i, "length": c, "return": float(rew[sl].sum()), "terminated": bool(term[sl][-1]),
+                    "complete": bool(term[sl][-1]) or c >= max_episode_steps})
+        start += c
+    return out
+
+
+def _read_json(path: Path) -> dict | None:
+    import json
+
+    return json.loads(path.read_text()) if path.exists() else None
+
+
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {k: _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    return x

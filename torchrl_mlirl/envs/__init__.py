@@ -1,0 +1,10 @@
+"""The model-based env, its reward transforms, termination functions and the real env."""
+
+from .learned_reward import LearnedReward
+from .model_env import EnsembleModelEnv
+from .penalty import PENALTY_KINDS, UncertaintyPenalty, compute_uncertainty
+from .real_env import make_real_env
+from .termination import get_termination_fn
+
+__all__ = ["EnsembleModelEnv", "LearnedReward", "PENALTY_KINDS", "UncertaintyPenalty", "compute_uncertainty",
+           "get_termination_fn", "make_real_env"]

@@ -1,0 +1,61 @@
+"""Termination functions of the Gymnasium v5 MuJoCo tasks, applied to predicted next observations.
+
+Each function maps ``next_observation [*B, D]`` to ``terminated [*B, 1]`` (bool). The thresholds are the v5
+defaults (``healthy_z_range``, ``healthy_angle_range``, ``healthy_state_range``), which are also the
+reference code's (method.md §2.8). Non-finite states always count as terminated.
+
+Example:
+    >>> import torch
+    >>> from torchrl_mlirl.envs.termination import get_termination_fn
+    >>> fn = get_termination_fn("hopper")
+    >>> obs = torch.zeros(2, 11); obs[:, 0] = torch.tensor([1.2, 0.5])   # height ok / too low
+    >>> fn(obs).squeeze(-1).tolist()
+    [False, True]
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import torch
+
+TerminationFn = Callable[[torch.Tensor], torch.Tensor]
+
+
+def _finite(obs: torch.Tensor) -> torch.Tensor:
+    return torch.isfinite(obs).all(-1)
+
+
+def hopper_termination(obs: torch.Tensor) -> torch.Tensor:
+    """Hopper-v5: healthy iff finite, ``|obs[1:]| < 100``, ``obs[0] > 0.7`` and ``|obs[1]| < 0.2``."""
+    z, angle = obs[..., 0], obs[..., 1]
+    healthy = _finite(obs) & (obs[..., 1:].abs() < 100).all(-1) & (z > 0.7) & (angle.abs() < 0.2)
+    return (~healthy).unsqueeze(-1)
+
+
+def walker2d_termination(obs: torch.Tensor) -> torch.Tensor:
+    """Walker2d-v5: healthy iff finite, ``0.8 < obs[0] < 2.0`` and ``-1 < obs[1] < 1``."""
+    z, angle = obs[..., 0], obs[..., 1]
+    healthy = _finite(obs) & (z > 0.8) & (z < 2.0) & (angle > -1.0) & (angle < 1.0)
+    return (~healthy).unsqueeze(-1)
+
+
+def never_termination(obs: torch.Tensor) -> torch.Tensor:
+    """HalfCheetah-v5 and any task without a termination condition: only non-finite states terminate."""
+    return (~_finite(obs)).unsqueeze(-1)
+
+
+TERMINATION_FNS: dict[str, TerminationFn] = {
+    "hopper": hopper_termination,
+    "walker2d": walker2d_termination,
+    "halfcheetah": never_termination,
+    "never": never_termination,
+}
+
+
+def get_termination_fn(name: str) -> TerminationFn:
+    """Look up a termination function by task name (``hopper``, ``walker2d``, ``halfcheetah``, ``never``)."""
+    try:
+        return TERMINATION_FNS[name]
+    except KeyError:
+        raise ValueError(f"unknown termination function {name!r}; known: {sorted(TERMINATION_FNS)}") from None

@@ -1,0 +1,70 @@
+"""Scoring a policy in the real MuJoCo environment (the true reward is used here, and only here).
+
+Example:
+    >>> from torchrl_mlirl.envs.real_env import make_real_env
+    >>> from torchrl_mlirl.modules import make_sac_actor
+    >>> from torchrl_mlirl.evaluation import evaluate_policy
+    >>> env = make_real_env("hopper", seed=0)
+    >>> res = evaluate_policy(env, make_sac_actor(11, 3), num_episodes=2, max_steps=50)
+    >>> len(res.returns)
+    2
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from torchrl.envs import EnvBase
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+
+@dataclass
+class EvalResult:
+    returns: list[float]
+    """Undiscounted return of each episode."""
+    lengths: list[int]
+    """Number of steps of each episode."""
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def mean(self) -> float:
+        return float(np.mean(self.returns))
+
+    @property
+    def std(self) -> float:
+        return float(np.std(self.returns))
+
+    def as_dict(self) -> dict:
+        return {
+            "return_mean": self.mean,
+            "return_std": self.std,
+            "return_min": float(np.min(self.returns)),
+            "return_max": float(np.max(self.returns)),
+            "length_mean": float(np.mean(self.lengths)),
+            "num_episodes": len(self.returns),
+        }
+
+
+@torch.no_grad()
+def evaluate_policy(
+    env: EnvBase,
+    policy,
+    num_episodes: int = 10,
+    deterministic: bool = True,
+    max_steps: int = 1000,
+) -> EvalResult:
+    """Run ``num_episodes`` episodes of ``policy`` in the (unbatched) real ``env``.
+
+    ``deterministic=True`` uses the distribution's mode (``tanh(loc)`` for the SAC actor). A ``policy`` of
+    ``None`` samples uniformly from the action spec (the random-policy reference).
+    """
+    returns, lengths = [], []
+    mode = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
+    with set_exploration_type(mode):
+        for _ in range(num_episodes):
+            td = env.rollout(max_steps, policy, break_when_any_done=True, auto_cast_to_device=True)
+            returns.append(float(td["next", "reward"].sum()))
+            lengths.append(int(td.shape[-1]))
+    return EvalResult(returns, lengths)

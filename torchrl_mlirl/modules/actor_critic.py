@@ -1,0 +1,76 @@
+"""SAC actor and Q-networks in TorchRL form, shaped as in the ML-IRL reference (method.md §5).
+
+Example:
+    >>> import torch
+    >>> from tensordict import TensorDict
+    >>> from torchrl_mlirl.modules import make_sac_actor, make_qvalue
+    >>> actor = make_sac_actor(obs_dim=11, act_dim=3)
+    >>> q = make_qvalue(obs_dim=11, act_dim=3)
+    >>> td = actor(TensorDict(observation=torch.randn(4, 11), batch_size=[4]))
+    >>> td["action"].shape, td["action_log_prob"].shape
+    (torch.Size([4, 3]), torch.Size([4]))
+    >>> q(td)["state_action_value"].shape
+    torch.Size([4, 1])
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import torch
+from tensordict.nn import TensorDictModule
+from torch import nn
+from torchrl.data import Bounded
+from torchrl.envs.utils import ExplorationType
+from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
+
+LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0
+
+
+class TanhGaussianParams(nn.Module):
+    """Split ``[..., 2A]`` into ``loc [..., A]`` and ``scale = exp(clamp(log_std, -20, 2)) [..., A]``.
+
+    The reference clamps the log-std; TorchRL's ``NormalParamExtractor`` uses a biased softplus instead.
+    """
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        loc, log_std = x.chunk(2, dim=-1)
+        return loc, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX).exp()
+
+
+def make_sac_actor(
+    obs_dim: int,
+    act_dim: int,
+    num_cells: Sequence[int] = (256, 256, 256),
+    observation_key: str = "observation",
+) -> ProbabilisticActor:
+    """A tanh-Gaussian SAC actor: ``observation [*B, obs_dim]`` → ``action [*B, act_dim]`` in [-1, 1].
+
+    Writes ``loc``, ``scale``, ``action`` and ``action_log_prob``. Exploration type RANDOM by default;
+    under ``set_exploration_type(ExplorationType.DETERMINISTIC)`` the action is ``tanh(loc)``.
+    """
+    net = nn.Sequential(
+        MLP(in_features=obs_dim, out_features=2 * act_dim, num_cells=list(num_cells), activation_class=nn.ReLU),
+        TanhGaussianParams(),
+    )
+    spec = Bounded(-1.0, 1.0, (act_dim,))
+    return ProbabilisticActor(
+        TensorDictModule(net, in_keys=[observation_key], out_keys=["loc", "scale"]),
+        in_keys=["loc", "scale"],
+        spec=spec,
+        distribution_class=TanhNormal,
+        distribution_kwargs={"low": spec.space.low, "high": spec.space.high, "tanh_loc": False},
+        return_log_prob=True,
+        default_interaction_type=ExplorationType.RANDOM,
+    )
+
+
+def make_qvalue(
+    obs_dim: int,
+    act_dim: int,
+    num_cells: Sequence[int] = (256, 256, 256),
+    observation_key: str = "observation",
+) -> ValueOperator:
+    """A Q-network ``(observation, action) → state_action_value [*B, 1]`` (ReLU MLP)."""
+    net = MLP(in_features=obs_dim + act_dim, out_features=1, num_cells=list(num_cells), activation_class=nn.ReLU)
+    return ValueOperator(net, in_keys=[observation_key, "action"])

@@ -1,0 +1,56 @@
+"""The learned reward r_θ(s, a) as a ``TensorDictModule``.
+
+Example:
+    >>> import torch
+    >>> from tensordict import TensorDict
+    >>> from torchrl_mlirl.modules import make_reward_model
+    >>> r = make_reward_model(obs_dim=11, act_dim=3)
+    >>> td = TensorDict(observation=torch.randn(5, 11), action=torch.randn(5, 3), batch_size=[5])
+    >>> r(td)["learned_reward"].shape
+    torch.Size([5, 1])
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import torch
+from tensordict.nn import TensorDictModule
+from torch import nn
+from torchrl.modules import MLP
+
+
+class RewardMLP(nn.Module):
+    """``(obs [*B, d], action [*B, a]) → r [*B, 1]``: an MLP on ``[obs, action]`` (or on ``obs`` alone).
+
+    Args:
+        obs_dim, act_dim: input sizes.
+        num_cells: hidden widths ((256, 256) by default).
+        activation: hidden activation class (ReLU).
+        output_clamp: clamp the output to ``[-c, c]`` (the reference uses 10; a clamped output passes no
+            gradient). ``None``: no clamp.
+        state_only: ignore the action (r(s)).
+    """
+
+    def __init__(self, obs_dim: int, act_dim: int, num_cells: Sequence[int] = (256, 256),
+                 activation: type[nn.Module] = nn.ReLU, output_clamp: float | None = None, state_only: bool = False):
+        super().__init__()
+        self.state_only = state_only
+        in_dim = obs_dim + (0 if state_only else act_dim)
+        self.net = MLP(in_features=in_dim, out_features=1, num_cells=list(num_cells), activation_class=activation)
+        self.output_clamp = output_clamp
+
+    def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        x = obs if self.state_only else torch.cat([obs, action], -1)
+        r = self.net(x)
+        if self.output_clamp is not None:
+            r = r.clamp(-self.output_clamp, self.output_clamp)
+        return r
+
+
+def make_reward_model(obs_dim: int, act_dim: int, num_cells: Sequence[int] = (256, 256),
+                      activation: type[nn.Module] = nn.ReLU, output_clamp: float | None = None,
+                      state_only: bool = False, out_key: str = "learned_reward") -> TensorDictModule:
+    """r_θ as a ``TensorDictModule``: ``(observation, action) → out_key [*B, 1]``."""
+    net = RewardMLP(obs_dim, act_dim, num_cells, activation, output_clamp, state_only)
+    return TensorDictModule(net, in_keys=["observation", "action"], out_keys=[out_key])
