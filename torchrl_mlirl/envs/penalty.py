@@ -79,8 +79,11 @@ class UncertaintyPenalty(Transform):
         if u is not None:
             return u
         if "ensemble_loc" in td.keys():
-            t = lambda k: td.get(k).transpose(-3, -2).reshape(-1, *td.get(k).shape[-2:]).transpose(0, 1)
-            u = compute_uncertainty(self.kind, t("ensemble_loc"), t("ensemble_scale"), t("ensemble_sample"))
+            def members_first(key):  # [*B, E, d] -> [E, prod(B), d]
+                x = td.get(key)
+                return x.reshape(-1, *x.shape[-2:]).transpose(0, 1)
+
+            u = compute_uncertainty(self.kind, *(members_first(f"ensemble_{k}") for k in ("loc", "scale", "sample")))
             return u.reshape(*td.shape, 1)
         raise KeyError(
             f"UncertaintyPenalty({self.kind!r}) needs ('uncertainty', {self.kind!r}) or the ensemble_* member keys; "
