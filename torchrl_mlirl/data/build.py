@@ -91,12 +91,14 @@ def collect_transitions(
     num_transitions: int,
     seed: int,
     desc: str = "",
+    max_episodes: int | None = None,
 ) -> tuple[TensorDict, list[dict]]:
     """Roll out ``act`` (numpy obs → numpy action) in a fresh ``gym.make(env_id)`` until ``num_transitions``.
 
     Episode ``i`` is reset with seed ``seed + i``. The last episode is cut at ``num_transitions`` and marked
     truncated. Returns the TED TensorDict ``[num_transitions]`` (float32) and one record per episode
-    (seed, length, return, whether it ended by itself).
+    (seed, length, return, whether it ended by itself). ``max_episodes`` stops after that many episodes (the
+    TensorDict is then shorter than ``num_transitions``).
     """
     env = gym.make(env_id)
     obs_dim = env.observation_space.shape[0]
@@ -129,6 +131,8 @@ def collect_transitions(
                 break
         bar.update(n - start)
         ep += 1
+        if max_episodes is not None and ep >= max_episodes:
+            break
     bar.close()
     env.close()
     td = TensorDict(
@@ -146,7 +150,14 @@ def collect_transitions(
         },
         batch_size=[num_transitions],
     )
-    return td, episodes
+    return td[:n], episodes
+
+
+def collect_episode(env_id: str, act: Callable[[np.ndarray], np.ndarray], seed: int,
+                    max_steps: int = 1000) -> TensorDict:
+    """One episode of ``act`` from ``reset(seed=seed)`` until termination or ``max_steps``: TED ``[T]``."""
+    td, _ = collect_transitions(env_id, act, max_steps, seed, desc=f"episode {seed}", max_episodes=1)
+    return td
 
 
 def torch_policy_fn(module: torch.nn.Module, stochastic: bool) -> Callable[[np.ndarray], np.ndarray]:

@@ -1,0 +1,213 @@
+import json
+import os
+
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+
+from torchrl_mlirl.data.build import DATASET_SEED_BASE, BuildConfig, build_task, read_dataset
+from torchrl_mlirl.data.datasets import load_d4rl_hdf5, load_transitions, validate_transitions
+from torchrl_mlirl.data.demos import DEMO_SEED_LIMIT, ExpertDemos
+from torchrl_mlirl.trainers.sac import OnlineSACConfig
+
+
+# ------------------------------------------------------------------------------------------------ builder
+def tiny_build_config(**kw):
+    sac = OnlineSACConfig(init_random_frames=500, frames_per_batch=250, eval_every=500, eval_episodes=1,
+                          eval_max_steps=100, batch_size=64, num_cells=(32, 32))
+    base = dict(expert_size=1500, medium_size=600, random_size=400, sac_total_frames=1000, sac=sac,
+                target_return=-1e9)
+    base.update(kw)
+    return BuildConfig(**base)
+
+
+def test_builder_end_to_end_and_rerun_skips(experts_dir, tmp_path):
+    cache, man = tmp_path / "cache", tmp_path / "manifests"
+    m = build_task("hopper", experts_dir, cache, tiny_build_config(), manifest_dir=man)
+    assert set(m["datasets"]) == {"random", "expert", "medium-replay", "medium", "medium-expert"}
+    sizes = {k: v["size"] for k, v in m["datasets"].items()}
+    assert sizes["expert"] == 1500 and sizes["medium"] == 600 and sizes["random"] == 400
+    assert sizes["medium-expert"] == 2100
+    assert sizes["medium-replay"] == m["medium_policy"]["sac_frames"] > 0
+    assert json.loads((man / "hopper.json").read_text())["datasets"].keys() == m["datasets"].keys()
+    me = load_transitions(cache / "hopper" / "medium-expert")
+    assert me.shape == (2100,) and torch.isfinite(me["next", "reward"]).all()
+    # episode ids stay unique after the union
+    assert me["episode"].unique().numel() == (m["datasets"]["medium"]["num_episodes"]
+                                              + m["datasets"]["expert"]["num_episodes"])
+    # the expert is far better than random, and every stage logged its wall-clock
+    assert m["datasets"]["expert"]["return_mean"] > 5 * m["datasets"]["random"]["return_mean"]
+    assert all("wall_clock_s" in m["stages"][s] for s in ("random", "expert", "sac", "medium"))
+    info = json.loads((cache / "hopper" / "expert" / "info.json").read_text())
+    assert min(e["seed"] for e in info["episodes"]) >= DATASET_SEED_BASE
+    # rerun: nothing is rebuilt
+    stamp = os.path.getmtime(cache / "hopper" / "medium" / "info.json")
+    m2 = build_task("hopper", experts_dir, cache, tiny_build_config())
+    assert os.path.getmtime(cache / "hopper" / "medium" / "info.json") == stamp
+    assert m2["datasets"] == m["datasets"]
+
+
+def test_builder_sac_resumes_until_target(experts_dir, tmp_path):
+    cache = tmp_path / "cache"
+    cfg = tiny_build_config(target_return=1e9, stages=("medium-replay",))
+    with pytest.raises(RuntimeError, match="resumes from"):
+        build_task("hopper", experts_dir, cache, cfg)
+    ck = torch.load(cache / "hopper" / "sac" / "checkpoint.pt", weights_only=True)
+    assert ck["state"]["frames"] == 1000 and ck["buffer_len"] == 1000
+    cfg = tiny_build_config(target_return=1e9, stages=("medium-replay",), sac_total_frames=1500)
+    with pytest.raises(RuntimeError):
+        build_task("hopper", experts_dir, cache, cfg)
+    ck = torch.load(cache / "hopper" / "sac" / "checkpoint.pt", weights_only=True)
+    assert ck["state"]["frames"] == 1500 and ck["buffer_len"] == 1500
+    # the interrupted episode was closed at the resume point
+    data = TensorDict(ck["buffer"], batch_size=[1500])
+    assert bool(data["next", "done"][999])
+
+
+# ------------------------------------------------------------------------------------------------ loaders
+@pytest.fixture(scope="module")
+def hopper_episodes():
+    from torchrl_mlirl.data.build import collect_transitions
+
+    rng = np.random.default_rng(1)
+    td, eps = collect_transitions("Hopper-v5", lambda o: rng.uniform(-1, 1, 3), 600, seed=11, desc="episodes")
+    return td, eps
+
+
+def write_d4rl_hdf5(path, td, with_next=True):
+    import h5py
+
+    with h5py.File(path, "w") as f:
+        f["observations"] = td["observation"].double().numpy()
+        f["actions"] = td["action"].numpy()
+        f["rewards"] = td["next", "reward"].squeeze(-1).double().numpy()
+        f["terminals"] = td["next", "terminated"].squeeze(-1).numpy()
+        f["timeouts"] = td["next", "truncated"].squeeze(-1).numpy()
+        if with_next:
+            f["next_observations"] = td["next", "observation"].double().numpy()
+
+
+def test_local_round_trip(hopper_random, tmp_path):
+    from torchrl_mlirl.data.build import write_dataset
+
+    write_dataset(hopper_random, tmp_path / "ds", {"task": "hopper"})
+    back = load_transitions(tmp_path / "ds")
+    for k in (("observation",), ("action",), ("next", "observation"), ("next", "reward"), ("next", "done")):
+        assert torch.equal(back[k], hopper_random[k])
+
+
+def test_d4rl_raw_hdf5(hopper_episodes, tmp_path):
+    td, _ = hopper_episodes
+    write_d4rl_hdf5(tmp_path / "a.hdf5", td)
+    back = load_transitions(tmp_path / "a.hdf5", task="hopper")
+    assert back.shape == td.shape
+    assert torch.allclose(back["next", "observation"], td["next", "observation"])
+    assert torch.equal(back["episode"], td["episode"])
+    # without next_observations, rows whose next state is unknown (done steps, the last row) are dropped
+    write_d4rl_hdf5(tmp_path / "b.hdf5", td, with_next=False)
+    back = load_d4rl_hdf5(tmp_path / "b.hdf5")
+    keep = ~td["next", "done"].squeeze(-1)
+    keep[-1] = False
+    assert back.shape[0] == int(keep.sum()) < td.shape[0]
+    assert torch.allclose(back["next", "observation"].float(), td["next", "observation"][keep], atol=1e-6)
+
+
+def test_d4rl_through_torchrl_offline(hopper_episodes, tmp_path):
+    """The torchrl D4RL path, fed a cache folder made by torchrl's own D4RL processing of a D4RL-layout file."""
+    from types import SimpleNamespace
+
+    from tensordict import PersistentTensorDict
+    from torchrl.data.datasets import D4RLExperienceReplay
+
+    td, _ = hopper_episodes
+    write_d4rl_hdf5(tmp_path / "raw.hdf5", td)
+    raw = PersistentTensorDict.from_h5(str(tmp_path / "raw.hdf5")).to_tensordict()
+    proc = SimpleNamespace(use_truncated_as_done=True,
+                           _shift_reward_done=lambda d: D4RLExperienceReplay._shift_reward_done(None, d))
+    ted = D4RLExperienceReplay._process_data_from_env(proc, raw)
+    ted["next", "observation"][ted["next", "done"].squeeze()] = 0  # what torchrl's download path does
+    ted.memmap(tmp_path / "root" / "hopper-tiny-v2")
+    back = load_transitions("d4rl:hopper-tiny-v2", root=tmp_path / "root", download=False)
+    src = td[:-1]  # torchrl drops the last transition
+    keep = ~src["next", "done"].squeeze(-1)
+    assert back.shape[0] == int(keep.sum())
+    assert torch.allclose(back["observation"], src["observation"][keep])
+    assert torch.allclose(back["next", "observation"], src["next", "observation"][keep])
+    assert torch.allclose(back["next", "reward"], src["next", "reward"][keep])
+    assert back["observation"].dtype == torch.float32
+
+
+def test_minari_local_round_trip(hopper_episodes, tmp_path, monkeypatch):
+    pytest.importorskip("minari")
+    pytest.importorskip("h5py")
+    from minari import create_dataset_from_buffers
+    from minari.data_collector import EpisodeBuffer
+
+    td, eps = hopper_episodes
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari_src"))
+    buffers, start = [], 0
+    for e in eps:
+        sl = td[start : start + e["length"]]
+        start += e["length"]
+        obs = torch.cat([sl["observation"], sl["next", "observation"][-1:]]).double().numpy()
+        buffers.append(EpisodeBuffer(id=len(buffers), seed=e["seed"], observations=obs,
+                                     actions=sl["action"].numpy(), rewards=sl["next", "reward"].squeeze(-1).double().numpy(),
+                                     terminations=sl["next", "terminated"].squeeze(-1).numpy(),
+                                     truncations=sl["next", "truncated"].squeeze(-1).numpy(), infos={}))
+    create_dataset_from_buffers(dataset_id="mujoco/hopper/tiny-v0", buffer=buffers, env="Hopper-v5",
+                                algorithm_name="random", author="test", author_email="t@example.org",
+                                code_permalink="https://example.org", data_format="hdf5")
+    back = load_transitions("minari:mujoco/hopper/tiny-v0", root=tmp_path / "root", download=False,
+                            load_from_local_minari=True)
+    assert back.shape == td.shape
+    assert torch.allclose(back["observation"], td["observation"], atol=1e-6)
+    assert torch.allclose(back["action"], td["action"])
+    assert torch.allclose(back["next", "reward"], td["next", "reward"], atol=1e-5)
+    assert torch.equal(back["next", "terminated"], td["next", "terminated"])
+    assert int(back["next", "terminated"].sum()) == sum(e["terminated"] for e in eps) > 0
+
+
+# ------------------------------------------------------------------------------------------------ validation
+def test_validation_errors(hopper_random):
+    td = hopper_random[:50].clone()
+    with pytest.raises(ValueError, match="observation dim is 11, but the env for walker2d has 17"):
+        validate_transitions(td, task="walker2d")
+    with pytest.raises(ValueError, match="lack required keys"):
+        validate_transitions(td.exclude("action"))
+    with pytest.raises(ValueError, match="empty"):
+        validate_transitions(td[:0])
+    bad = td.clone()
+    bad["action"][[3, 9, 20], 1] = float("nan")
+    with pytest.raises(ValueError, match=r"3 rows of action hold NaN/inf \(first rows: \[3, 9, 20\]\)"):
+        validate_transitions(bad)
+    ints = td.clone()
+    ints["observation"] = ints["observation"].long()
+    with pytest.raises(ValueError, match="floating point"):
+        validate_transitions(ints)
+    with pytest.raises(FileNotFoundError):
+        load_transitions("/nonexistent/dataset")
+
+
+# ------------------------------------------------------------------------------------------------ demos
+def test_demos_keep_variable_lengths(hopper_episodes, tmp_path):
+    td, eps = hopper_episodes
+    demos = ExpertDemos.from_transitions(td)
+    complete = [e for e in eps if e["complete"]]
+    assert demos.num_trajectories == len(complete)
+    assert demos.lengths.tolist() == [e["length"] for e in complete]
+    assert len(set(demos.lengths.tolist())) > 1
+    assert torch.allclose(demos.returns, torch.tensor([e["return"] for e in complete]), rtol=1e-4)
+    assert torch.equal(demos.initial_states()[0], td["observation"][0])
+    assert demos.transitions().shape[0] == int(demos.lengths.sum())
+    demos.save(tmp_path / "d.pt")
+    back = ExpertDemos.load(tmp_path / "d.pt")
+    assert torch.equal(back.data["observation"], demos.data["observation"])
+    assert back.subset(2).num_trajectories == 2
+
+
+def test_demos_from_expert_seeds_disjoint(experts_dir):
+    demos = ExpertDemos.from_expert(experts_dir, "hopper", 2, seed=3)
+    assert demos.seeds.tolist() == [3000, 3001]
+    assert max(demos.seeds.tolist()) < DEMO_SEED_LIMIT <= DATASET_SEED_BASE
+    assert demos.mean_return > 1000
