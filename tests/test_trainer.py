@@ -1,0 +1,112 @@
+import json
+
+import pytest
+import torch
+
+from torchrl_mlirl.config import load_config
+from torchrl_mlirl.data.demos import ExpertDemos
+from torchrl_mlirl.modules import FitConfig, GaussianEnsemble
+from torchrl_mlirl.trainers import MLIRLTrainer
+
+TINY = dict(num_members=3, num_elites=2, horizon=4, rollout_batch=64, model_retain_iters=2, sac_updates_per_iter=8,
+            batch_size=64, num_iters=4, eval_every=2, eval_episodes=1, checkpoint_every=2, reward_horizon=30,
+            reward_rollouts_per_demo=2, num_cells=(32, 32), reward_hidden=(32, 32), logger="csv")
+
+
+@pytest.fixture(scope="module")
+def parts(hopper_random):
+    torch.manual_seed(0)
+    data = hopper_random[:3000]
+    wm = GaussianEnsemble(11, 3, num_members=3, num_elites=2, hidden=(32, 32))
+    wm.fit(data, FitConfig(max_epochs=3, progress=False))
+    demos = ExpertDemos.from_transitions(hopper_random[3000:], num_trajectories=3)
+    return data, demos, wm
+
+
+def make(parts, workdir, resume=True, data=None, **over):
+    d, demos, wm = parts
+    cfg = load_config("hopper", "medium-expert", overrides={**TINY, **over})
+    return MLIRLTrainer(cfg, d if data is None else data, demos, wm, workdir, eval_expert=d[:500], resume=resume)
+
+
+def params(trainer):
+    return [p.detach().clone() for p in (*trainer.sac_loss.parameters(), *trainer.reward.parameters())]
+
+
+def test_runs_and_writes_summary(parts, tmp_path):
+    tr = make(parts, tmp_path)
+    s = tr.train()
+    tr.close()
+    assert s["iterations"] == 4 and s["sac_updates"] == 32 and s["reward_steps"] == 4
+    assert len(s["curve"]) == 2
+    on_disk = json.loads((tmp_path / "summary.json").read_text())
+    for k in ("task", "dataset", "method", "seed", "num_demos", "final_return", "best_return", "demonstrator_return",
+              "percent_of_demonstrator", "d4rl_normalized", "reward_pearson", "sac_updates", "wall_clock_s", "config",
+              "curve"):
+        assert k in on_disk, k
+    assert on_disk["method"] == "mlirl" and on_disk["num_demos"] == 3
+    assert on_disk["percent_of_demonstrator"] == pytest.approx(100 * s["final_return"] / s["demonstrator_return"])
+    assert -1 <= on_disk["reward_pearson"] <= 1
+    assert (tmp_path / "mlirl" / "scalars" / "loss_qvalue.csv").exists()
+    assert torch.load(tmp_path / "checkpoint.pt", weights_only=True)["state"]["iteration"] == 4
+
+
+def test_kill_and_resume_continues_exactly(parts, tmp_path):
+    ref = make(parts, tmp_path / "ref", seed=3)
+    ref.train()
+    ref.close()
+
+    part = make(parts, tmp_path / "run", seed=3)
+    update = part.sac_update
+
+    def dies_in_third_iteration(batch):
+        if part.state["sac_updates"] == 20:
+            raise KeyboardInterrupt  # a kill in the middle of iteration 3; the last checkpoint is iteration 2
+        return update(batch)
+
+    part.sac_update = dies_in_third_iteration
+    with pytest.raises(KeyboardInterrupt):
+        part.train()
+    part.close()
+    resumed = make(parts, tmp_path / "run", seed=3)
+    assert resumed.state["iteration"] == 2 and resumed.state["sac_updates"] == 16 and resumed.state["reward_steps"] == 2
+    assert len(resumed.model_buffer) == len(ref.model_buffer)
+    s = resumed.train()
+    resumed.close()
+    assert (s["iterations"], s["sac_updates"], s["reward_steps"]) == (4, 32, 4)
+    for a, b in zip(params(ref), params(resumed)):
+        assert torch.allclose(a, b, atol=1e-6)
+
+
+def test_true_dataset_reward_never_reaches_sac(parts, tmp_path):
+    data = parts[0]
+    clean = make(parts, tmp_path / "clean", seed=5, eval_every=100, num_iters=2)
+    clean.train()
+    clean.close()
+    poisoned_data = data.clone()
+    poisoned_data["next", "reward"] = torch.full_like(poisoned_data["next", "reward"], 1e6)
+    poisoned = make(parts, tmp_path / "poisoned", seed=5, eval_every=100, num_iters=2, data=poisoned_data)
+    poisoned.train()
+    poisoned.close()
+    for a, b in zip(params(clean), params(poisoned)):
+        assert torch.equal(a, b)
+    batch = poisoned.real_buffer.sample(32)
+    assert (batch["next", "reward"].abs() < 1e5).all()  # relabelled with r_θ, not the stored reward
+
+
+def test_reward_phase_from_buffer_and_trajectory_estimator(parts, tmp_path):
+    tr = make(parts, tmp_path, reward_agent_source="buffer", num_iters=1)
+    tr.train()
+    tr.close()
+    tr = make(parts, tmp_path / "traj", reward_estimator="trajectory", num_iters=1)
+    agent = tr.agent_batch()
+    assert agent.shape == (6, 30) and agent["mask"][:, 0].all()
+    tr.train()
+    tr.close()
+
+
+def test_mismatched_inputs(parts, tmp_path):
+    d, demos, wm = parts
+    cfg = load_config("walker2d", "medium", overrides=TINY)
+    with pytest.raises(ValueError, match="world model has dims"):
+        MLIRLTrainer(cfg, d, demos, wm, tmp_path)

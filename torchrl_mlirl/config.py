@@ -1,0 +1,147 @@
+"""Typed configuration of an ML-IRL run, and the per-cell config files (``torchrl_mlirl/configs/*.json``).
+
+A cell file (e.g. ``hopper-medium-expert.json``) holds only what differs from the defaults: the reference's
+ensemble size, rollout horizon, penalty kind and λ (method.md §6). Command-line overrides go on top.
+
+Example:
+    >>> from torchrl_mlirl.config import load_config
+    >>> cfg = load_config("hopper", "medium-expert", overrides={"num_iters": 10})
+    >>> cfg.num_members, cfg.horizon, cfg.penalty, cfg.penalty_coef, cfg.num_iters
+    (12, 43, 'max_aleatoric', 5.9, 10)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+CONFIG_DIR = Path(__file__).parent / "configs"
+
+
+@dataclass
+class MLIRLConfig:
+    # ------------------------------------------------------------------ identity
+    task: str = "hopper"
+    """Task name (``hopper``, ``halfcheetah``, ``walker2d``)."""
+    dataset: str = "medium-expert"
+    """Dataset type, used for the cell's config file and result names."""
+    seed: int = 0
+    """Seed of torch, the model env and the evaluation envs."""
+    # ------------------------------------------------------------------ world model
+    num_members: int = 7
+    """Ensemble size E."""
+    num_elites: int = 5
+    """Elite members that sample next states."""
+    model_hidden: tuple[int, ...] = (200, 200, 200, 200)
+    """Hidden widths of each ensemble member."""
+    model_holdout_fraction: float = 0.2
+    """Holdout share of the transitions for early stopping and elite selection."""
+    model_max_holdout: int = 50_000
+    """Cap on the holdout size."""
+    model_max_epochs: int = 1000
+    """Epoch cap of the world-model fit."""
+    model_patience: int = 5
+    """Epochs without any member improving by > 1% before the fit stops."""
+    # ------------------------------------------------------------------ policy phase (model-based SAC)
+    horizon: int = 5
+    """Model rollout length h."""
+    penalty: str = "max_aleatoric"
+    """Uncertainty penalty kind (see ``torchrl_mlirl.envs.PENALTY_KINDS``)."""
+    penalty_coef: float = 1.0
+    """λ of ``r_θ − λ·U``."""
+    rollout_batch: int = 5_000
+    """Start states (parallel model rollouts) per iteration (the reference: 50,000; method.md §9 advises ~5k)."""
+    model_retain_iters: int = 5
+    """The model buffer holds this many iterations of rollouts (FIFO)."""
+    sac_updates_per_iter: int = 1_000
+    """SAC gradient updates per iteration."""
+    batch_size: int = 256
+    """SAC minibatch (real + model transitions)."""
+    real_ratio: float = 0.05
+    """Share of real dataset transitions in each SAC minibatch (relabelled with r_θ; the true reward is never
+    used)."""
+    lr: float = 3e-4
+    """Adam learning rate of actor, critics and temperature."""
+    gamma: float = 0.99
+    """Discount of SAC."""
+    tau: float = 0.005
+    """Target-critic Polyak rate, applied after every update."""
+    alpha_init: float = 1.0
+    """Initial SAC temperature."""
+    target_entropy: float | None = None
+    """SAC target entropy; ``None``: −|A|/2 as the reference."""
+    num_cells: tuple[int, ...] = (256, 256, 256)
+    """Hidden widths of the SAC actor and critics."""
+    # ------------------------------------------------------------------ reward phase
+    reward_every: int = 1
+    """Take reward steps every this many iterations."""
+    reward_steps: int = 1
+    """Reward gradient steps per reward phase."""
+    reward_lr: float = 1e-4
+    """Adam learning rate of r_θ."""
+    reward_weight_decay: float = 1e-3
+    """Adam (coupled L2) weight decay of r_θ (the reference's value)."""
+    reward_estimator: str = "mean"
+    """``"mean"`` (the reference) or ``"trajectory"`` (the paper's discounted per-trajectory sums)."""
+    reward_gamma: float = 0.99
+    """Discount of the trajectory estimator."""
+    reward_agent_source: str = "rollouts"
+    """``"rollouts"``: model rollouts of the current policy from the demos' initial states (the paper);
+    ``"buffer"``: a sample of the model buffer."""
+    reward_rollouts_per_demo: int = 10
+    """Model rollouts started from each demo's initial state in a reward phase."""
+    reward_horizon: int = 1000
+    """Length of those rollouts, and the expert prefix compared with them (the reference uses 200)."""
+    reward_l2: float = 0.0
+    """Coefficient of mean r² (both sides)."""
+    reward_grad_penalty: float = 0.0
+    """Coefficient of the input-gradient penalty."""
+    reward_hidden: tuple[int, ...] = (256, 256)
+    """Hidden widths of r_θ."""
+    reward_clamp: float | None = None
+    """Clamp of r_θ's output (the reference: 10); ``None`` for none."""
+    # ------------------------------------------------------------------ schedule, evaluation, files
+    num_iters: int = 200
+    """Iterations (one rollout collection + ``sac_updates_per_iter`` SAC updates each)."""
+    eval_every: int = 5
+    """Evaluate in the real env every this many iterations (and after the last)."""
+    eval_episodes: int = 5
+    """Deterministic real-env episodes per evaluation."""
+    checkpoint_every: int = 5
+    """Write the full checkpoint every this many iterations (and after the last)."""
+    logger: str = "csv"
+    """``csv``, ``tensorboard``, ``wandb`` or ``""``."""
+    num_threads: int | None = None
+    """``torch.set_num_threads`` (``None``: torch's default)."""
+    extra: dict = field(default_factory=dict)
+    """Free-form notes stored with the results."""
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def config_path(task: str, dataset: str) -> Path:
+    return CONFIG_DIR / f"{task}-{dataset}.json"
+
+
+def load_config(task: str, dataset: str, overrides: dict[str, Any] | None = None,
+                path: str | Path | None = None) -> MLIRLConfig:
+    """Defaults, then the cell's config file (if any, or ``path``), then ``overrides``; unknown keys raise."""
+    values: dict[str, Any] = {"task": task, "dataset": dataset}
+    file = Path(path) if path is not None else config_path(task, dataset)
+    if file.exists():
+        values.update(json.loads(file.read_text()))
+    elif path is not None:
+        raise FileNotFoundError(f"no config file {file}")
+    values.update(overrides or {})
+    known = {f.name: f for f in fields(MLIRLConfig)}
+    unknown = sorted(set(values) - set(known))
+    if unknown:
+        raise ValueError(f"unknown config keys {unknown}")
+    for name, v in values.items():
+        if isinstance(v, list):
+            values[name] = tuple(v)
+    return MLIRLConfig(**values)

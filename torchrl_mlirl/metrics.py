@@ -1,0 +1,44 @@
+"""Scores and reward-recovery metrics (evaluation only: these read the true reward).
+
+Example:
+    >>> import torch
+    >>> from torchrl_mlirl.metrics import pearson, spearman
+    >>> x = torch.arange(10.0)
+    >>> round(pearson(x, 2 * x + 1), 4), round(spearman(x, x ** 3), 4)
+    (1.0, 1.0)
+"""
+
+from __future__ import annotations
+
+import torch
+
+
+def pearson(x: torch.Tensor, y: torch.Tensor) -> float:
+    """Pearson correlation of two flat samples (``nan`` if either is constant)."""
+    x, y = x.reshape(-1).double(), y.reshape(-1).double()
+    x, y = x - x.mean(), y - y.mean()
+    denom = x.norm() * y.norm()
+    return float((x @ y) / denom) if denom > 0 else float("nan")
+
+
+def _ranks(x: torch.Tensor) -> torch.Tensor:
+    """Average ranks (ties share the mean rank)."""
+    x = x.reshape(-1)
+    order = torch.argsort(x)
+    ranks = torch.empty_like(x, dtype=torch.float64)
+    ranks[order] = torch.arange(len(x), dtype=torch.float64)
+    uniq, inv = torch.unique(x, return_inverse=True)
+    if len(uniq) < len(x):
+        sums = torch.zeros(len(uniq), dtype=torch.float64).index_add_(0, inv, ranks)
+        counts = torch.zeros(len(uniq), dtype=torch.float64).index_add_(0, inv, torch.ones_like(ranks))
+        ranks = (sums / counts)[inv]
+    return ranks
+
+
+def spearman(x: torch.Tensor, y: torch.Tensor) -> float:
+    """Spearman rank correlation."""
+    return pearson(_ranks(x), _ranks(y))
+
+
+def percent_of(value: float, reference: float) -> float | None:
+    return None if not reference else 100.0 * value / reference

@@ -1,0 +1,347 @@
+"""``MLIRLTrainer``: Offline ML-IRL as a collector-driven loop that alternates a policy and a reward optimiser.
+
+One iteration:
+
+1. a ``Collector`` over ``TransformedEnv(EnsembleModelEnv, LearnedReward → UncertaintyPenalty → StepCounter(h))``
+   collects ``rollout_batch × h`` model transitions from dataset start states with the SAC actor, into a FIFO
+   model buffer;
+2. ``sac_updates_per_iter`` SAC (TorchRL ``SACLoss``) updates on minibatches that mix model transitions and real
+   dataset transitions (``real_ratio``); both buffers relabel rewards at sample time with the *current*
+   ``r_θ(s, a) − λ·U(s, a)`` (``U = 0`` for real data). **The dataset's true reward is never stored in the
+   buffers**: it is kept apart for the evaluation metrics only;
+3. every ``reward_every`` iterations, ``reward_steps`` steps of ``MLIRLRewardLoss``: the expert side from the demos,
+   the agent side from model rollouts of the current policy started at the demos' initial states (or from the
+   model buffer);
+4. every ``eval_every`` iterations: deterministic episodes in the real MuJoCo env, the percentage of the
+   demonstrator's return, the D4RL-normalised score, and reward-recovery correlations (r_θ vs. the true reward on
+   held-out expert transitions and on dataset transitions).
+
+Everything needed to continue (networks, targets, α, reward net, optimisers, model buffer, RNG states, counters,
+history) is checkpointed atomically; ``MLIRLTrainer(..., resume=True)`` continues a killed run.
+
+Example (tiny sizes):
+    >>> import tempfile, numpy as np, torch                                        # doctest: +SKIP
+    >>> from torchrl_mlirl.trainers import MLIRLTrainer                             # doctest: +SKIP
+    >>> trainer = MLIRLTrainer(config, transitions, demos, world_model, workdir)   # doctest: +SKIP
+    >>> summary = trainer.train()                                                  # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from tensordict import TensorDict
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.envs import Compose, StepCounter, TransformedEnv
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.objectives import SACLoss, SoftUpdate
+from tqdm.auto import tqdm
+
+from ..checkpoint import atomic_save, atomic_write_json, rng_state, safe_load, set_rng_state
+from ..config import MLIRLConfig
+from ..data.demos import ExpertDemos
+from ..envs import EnsembleModelEnv, LearnedReward, UncertaintyPenalty, make_real_env
+from ..evaluation import evaluate_policy
+from ..loggers import make_logger
+from ..metrics import pearson, percent_of, spearman
+from ..modules import GaussianEnsemble, make_qvalue, make_reward_model, make_sac_actor
+from ..objectives import MLIRLRewardLoss
+from ..tasks import get_task
+
+
+class MLIRLTrainer:
+    """Offline ML-IRL.
+
+    Args:
+        config: an :class:`~torchrl_mlirl.config.MLIRLConfig`.
+        transitions: canonical TED transitions ``[N]`` (``torchrl_mlirl.data.load_transitions``). Only
+            ``observation``, ``action``, ``("next", "observation")`` and the done flags enter training; the true
+            ``("next", "reward")``, if present, is used for evaluation metrics only.
+        demos: :class:`~torchrl_mlirl.data.ExpertDemos` (the expert side of the reward loss).
+        world_model: a fitted :class:`GaussianEnsemble` (it is not trained here).
+        workdir: folder for ``checkpoint.pt``, logs, ``summary.json`` and the curve plot.
+        eval_expert: held-out expert transitions with true rewards, for the reward-recovery metric (optional).
+        resume: continue from ``workdir/checkpoint.pt`` if it exists.
+    """
+
+    KEYS = ("observation", "action", ("next", "observation"), ("next", "terminated"), ("next", "done"))
+
+    def __init__(self, config: MLIRLConfig, transitions: TensorDict, demos: ExpertDemos,
+                 world_model: GaussianEnsemble, workdir: str | os.PathLike, eval_expert: TensorDict | None = None,
+                 resume: bool = True):
+        self.cfg = cfg = config
+        self.task = get_task(cfg.task)
+        self.workdir = Path(workdir)
+        self.workdir.mkdir(parents=True, exist_ok=True)
+        if cfg.num_threads:
+            torch.set_num_threads(cfg.num_threads)
+        torch.manual_seed(cfg.seed)
+        np.random.seed(cfg.seed)
+        d, a = self.task.obs_dim, self.task.act_dim
+        if (world_model.obs_dim, world_model.act_dim) != (d, a):
+            raise ValueError(f"world model has dims {(world_model.obs_dim, world_model.act_dim)}, task {cfg.task} has "
+                             f"{(d, a)}")
+        if demos.data["observation"].shape[-1] != d:
+            raise ValueError(f"demos have obs dim {demos.data['observation'].shape[-1]}, task {cfg.task} has {d}")
+        self.world_model = world_model.requires_grad_(False)
+        self.demos = demos
+        ukey = ("uncertainty", cfg.penalty)
+
+        # ---------------------------------------------------------------- networks and losses
+        self.actor = make_sac_actor(d, a, cfg.num_cells)
+        self.qvalue = make_qvalue(d, a, cfg.num_cells)
+        target_entropy = cfg.target_entropy if cfg.target_entropy is not None else -a / 2
+        self.sac_loss = SACLoss(self.actor, self.qvalue, num_qvalue_nets=2, loss_function="l2",
+                                alpha_init=cfg.alpha_init, target_entropy=target_entropy, delay_qvalue=True,
+                                action_spec=self.actor.spec)
+        self.sac_loss.make_value_estimator(gamma=cfg.gamma)
+        self.target_updater = SoftUpdate(self.sac_loss, tau=cfg.tau)
+        self.sac_optim = torch.optim.Adam(self.sac_loss.parameters(), lr=cfg.lr)
+        self.reward = make_reward_model(d, a, cfg.reward_hidden, output_clamp=cfg.reward_clamp)
+        self.reward_loss = MLIRLRewardLoss(self.reward, estimator=cfg.reward_estimator, gamma=cfg.reward_gamma,
+                                           l2_coef=cfg.reward_l2, grad_penalty_coef=cfg.reward_grad_penalty)
+        self.reward_optim = torch.optim.Adam(self.reward_loss.parameters(), lr=cfg.reward_lr,
+                                             weight_decay=cfg.reward_weight_decay)
+
+        # ---------------------------------------------------------------- data
+        n = transitions.shape[0]
+        real = transitions.select(*self.KEYS).clone()  # the true reward is left behind here
+        real.set(("next", "reward"), torch.zeros(n, 1))
+        real.set(("next", *ukey), torch.zeros(n, 1))
+        self.real_buffer = self._buffer(LazyTensorStorage(n))
+        self.real_buffer.extend(real)
+        capacity = cfg.rollout_batch * cfg.horizon * cfg.model_retain_iters
+        self.model_buffer = self._buffer(LazyTensorStorage(capacity))
+        self.buffer_keys = (*self.KEYS, ("next", "reward"), ("next", *ukey))
+        g = torch.Generator().manual_seed(cfg.seed)
+        self.eval_dataset = None
+        if ("next", "reward") in transitions.keys(include_nested=True):
+            idx = torch.randperm(n, generator=g)[: min(n, 20_000)]
+            sub = transitions[idx].select("observation", "action", ("next", "reward"))
+            if torch.isfinite(sub["next", "reward"]).all():
+                self.eval_dataset = sub
+        self.eval_expert = eval_expert.select("observation", "action", ("next", "reward")) if eval_expert is not None else None
+
+        # ---------------------------------------------------------------- model envs and collector
+        self.model_env = TransformedEnv(
+            EnsembleModelEnv(world_model, transitions["observation"], [cfg.rollout_batch], self.task.termination,
+                             uncertainty_kinds=(cfg.penalty,), seed=cfg.seed),
+            Compose(LearnedReward(self.reward), UncertaintyPenalty(cfg.penalty, cfg.penalty_coef),
+                    StepCounter(max_steps=cfg.horizon)),
+        )
+        starts = demos.initial_states().repeat_interleave(cfg.reward_rollouts_per_demo, 0)
+        self.reward_env = EnsembleModelEnv(world_model, starts, [starts.shape[0]], self.task.termination,
+                                           uncertainty_kinds=(), seed=cfg.seed + 1)
+        self._reward_starts = starts
+        self.collector = Collector(self.model_env, self.actor, frames_per_batch=cfg.rollout_batch * cfg.horizon,
+                                   total_frames=-1, reset_at_each_iter=True, auto_register_policy_transforms=False,
+                                   exploration_type=ExplorationType.RANDOM)
+        self._collector_iter = None
+
+        # ---------------------------------------------------------------- state, logging
+        self.state = {"iteration": 0, "sac_updates": 0, "reward_steps": 0, "model_frames": 0, "history": [],
+                      "wall_clock_s": 0.0}
+        self.logger = make_logger(cfg.logger, str(self.workdir), "mlirl")
+        self.ckpt_path = self.workdir / "checkpoint.pt"
+        if resume and self.ckpt_path.exists():
+            self.load_checkpoint(self.ckpt_path)
+
+    def _buffer(self, storage) -> TensorDictReplayBuffer:
+        cfg = self.cfg
+        relabel = Compose(LearnedReward(self.reward), UncertaintyPenalty(cfg.penalty, cfg.penalty_coef))
+        return TensorDictReplayBuffer(storage=storage, transform=relabel)
+
+    # ------------------------------------------------------------------------------------------------- steps
+    def collect(self) -> TensorDict:
+        """One collector batch of model rollouts ``[rollout_batch, h]`` into the model buffer."""
+        if self._collector_iter is None:
+            self._collector_iter = iter(self.collector)
+        data = next(self._collector_iter)
+        self.model_buffer.extend(data.reshape(-1).select(*self.buffer_keys))
+        self.state["model_frames"] += data.numel()
+        return data
+
+    def sample_batch(self) -> TensorDict:
+        """A SAC minibatch: ``real_ratio`` real and the rest model transitions, rewards from the current r_θ."""
+        cfg = self.cfg
+        n_real = int(round(cfg.batch_size * cfg.real_ratio))
+        parts = []
+        if n_real:
+            parts.append(self.real_buffer.sample(n_real))
+        parts.append(self.model_buffer.sample(cfg.batch_size - n_real))
+        return torch.cat([p.select(*self.buffer_keys) for p in parts], 0)
+
+    def sac_update(self, batch: TensorDict) -> TensorDict:
+        """One SAC step (actor, critics and α in one backward) and the target update."""
+        out = self.sac_loss(batch)
+        loss = out["loss_actor"] + out["loss_qvalue"] + out["loss_alpha"]
+        self.sac_optim.zero_grad(set_to_none=True)
+        loss.backward()
+        self.sac_optim.step()
+        self.target_updater.step()
+        return out.detach()
+
+    @torch.no_grad()
+    def agent_batch(self) -> TensorDict:
+        """The agent side of the reward loss (shape ``[R, T]`` with ``mask``, or a flat buffer sample)."""
+        cfg = self.cfg
+        if cfg.reward_agent_source == "buffer":
+            return self.model_buffer.sample(len(self.demos.transitions(cfg.reward_horizon))).select("observation",
+                                                                                                 "action")
+        if cfg.reward_agent_source != "rollouts":
+            raise ValueError(f"unknown reward_agent_source {cfg.reward_agent_source!r}")
+        init = TensorDict(observation=self._reward_starts, batch_size=self._reward_starts.shape[:1])
+        with set_exploration_type(ExplorationType.RANDOM):
+            ro = self.reward_env.rollout(cfg.reward_horizon, self.actor, tensordict=self.reward_env.reset(init, set_state=True),
+                                         auto_reset=False, break_when_any_done=False)
+        done = ro["next", "done"].squeeze(-1)
+        # valid up to and including the first done step of each rollout
+        mask = (done.long().cumsum(-1) - done.long()) == 0
+        return TensorDict(observation=ro["observation"], action=ro["action"], mask=mask, batch_size=ro.shape)
+
+    def expert_batch(self) -> TensorDict:
+        T = self.cfg.reward_horizon
+        traj = self.demos.trajectories()[:, :T]
+        return traj
+
+    def reward_update(self) -> TensorDict:
+        """``reward_steps`` steps of ``MLIRLRewardLoss`` (agent data refreshed once per phase)."""
+        agent = self.agent_batch()
+        expert = self.expert_batch()
+        if self.cfg.reward_estimator == "mean":
+            agent = agent[agent["mask"]] if "mask" in agent.keys() else agent
+            expert = expert[expert["mask"]]
+        td = TensorDict(expert=expert, agent=agent)
+        out = None
+        for _ in range(self.cfg.reward_steps):
+            out = self.reward_loss(td)
+            loss = sum(v for k, v in out.items() if k.startswith("loss_"))
+            self.reward_optim.zero_grad(set_to_none=True)
+            loss.backward()
+            self.reward_optim.step()
+            self.state["reward_steps"] += 1
+        out = out.detach()
+        out["agent_pairs"] = torch.tensor(float(agent["mask"].sum() if "mask" in agent.keys() else agent.numel()))
+        return out
+
+    # ------------------------------------------------------------------------------------------------- eval
+    @torch.no_grad()
+    def reward_correlations(self) -> dict[str, float | None]:
+        """Pearson/Spearman of r_θ vs. the true reward (held-out expert and dataset transitions)."""
+        out = {}
+        for name, td in (("expert", self.eval_expert), ("dataset", self.eval_dataset)):
+            if td is None:
+                out[f"reward_pearson_{name}"] = out[f"reward_spearman_{name}"] = None
+                continue
+            r = self.reward(td.select("observation", "action").copy())["learned_reward"]
+            out[f"reward_pearson_{name}"] = pearson(r, td["next", "reward"])
+            out[f"reward_spearman_{name}"] = spearman(r, td["next", "reward"])
+        return out
+
+    def evaluate(self) -> dict:
+        env = make_real_env(self.task.name, seed=self.cfg.seed + 7_000_000 + self.state["iteration"])
+        res = evaluate_policy(env, self.actor, self.cfg.eval_episodes, deterministic=True)
+        env.close()
+        ev = {"iteration": self.state["iteration"], "sac_updates": self.state["sac_updates"],
+              "reward_steps": self.state["reward_steps"], **res.as_dict(),
+              "percent_of_demonstrator": percent_of(res.mean, self.demos.mean_return),
+              "d4rl_normalized": self.task.d4rl_normalized(res.mean), **self.reward_correlations()}
+        return ev
+
+    # ------------------------------------------------------------------------------------------------- loop
+    def train(self, num_iters: int | None = None) -> dict:
+        """Run until ``num_iters`` iterations in total (default ``config.num_iters``); returns the summary."""
+        cfg, st = self.cfg, self.state
+        total = num_iters if num_iters is not None else cfg.num_iters
+        bar = tqdm(total=total, initial=st["iteration"], desc=f"ML-IRL {self.task.name}", unit="iter")
+        t0 = time.perf_counter()
+        try:
+            while st["iteration"] < total:
+                data = self.collect()
+                logs = {"model_done_rate": float(data["next", "done"].float().mean()),
+                        "model_penalty": float(data["next", "penalty"].mean())}
+                for _ in range(cfg.sac_updates_per_iter):
+                    out = self.sac_update(self.sample_batch())
+                    st["sac_updates"] += 1
+                logs.update({k: float(out[k]) for k in ("loss_actor", "loss_qvalue", "loss_alpha", "alpha", "entropy")})
+                if st["iteration"] % cfg.reward_every == 0:
+                    rl = self.reward_update()
+                    logs.update({k: float(v) for k, v in rl.items()})
+                st["iteration"] += 1
+                last = st["iteration"] >= total
+                if st["iteration"] % cfg.eval_every == 0 or last:
+                    ev = self.evaluate()
+                    st["history"].append(ev)
+                    logs.update({f"eval_{k}": v for k, v in ev.items() if isinstance(v, (int, float))})
+                    bar.set_postfix(ret=f"{ev['return_mean']:.0f}", demo=f"{self.demos.mean_return:.0f}")
+                if self.logger is not None:
+                    for k, v in logs.items():
+                        if v is not None and np.isfinite(v):
+                            self.logger.log_scalar(k, v, step=st["sac_updates"])
+                bar.update(1)
+                if st["iteration"] % cfg.checkpoint_every == 0 or last:
+                    st["wall_clock_s"] += time.perf_counter() - t0
+                    t0 = time.perf_counter()
+                    self.save_checkpoint(self.ckpt_path)
+        finally:
+            bar.close()
+        st["wall_clock_s"] += time.perf_counter() - t0
+        summary = self.summary()
+        atomic_write_json(summary, self.workdir / "summary.json")
+        return summary
+
+    def summary(self) -> dict:
+        hist = self.state["history"]
+        final = hist[-1] if hist else {}
+        best = max((h["return_mean"] for h in hist), default=None)
+        return {
+            "task": self.task.name, "dataset": self.cfg.dataset, "method": "mlirl", "seed": self.cfg.seed,
+            "num_demos": self.demos.num_trajectories,
+            "final_return": final.get("return_mean"), "best_return": best,
+            "demonstrator_return": self.demos.mean_return,
+            "percent_of_demonstrator": final.get("percent_of_demonstrator"),
+            "d4rl_normalized": final.get("d4rl_normalized"),
+            "reward_pearson": final.get("reward_pearson_expert", final.get("reward_pearson_dataset")),
+            "reward_pearson_dataset": final.get("reward_pearson_dataset"),
+            "reward_spearman_expert": final.get("reward_spearman_expert"),
+            "sac_updates": self.state["sac_updates"], "reward_steps": self.state["reward_steps"],
+            "iterations": self.state["iteration"], "wall_clock_s": self.state["wall_clock_s"],
+            "config": self.cfg.to_dict(), "curve": hist,
+        }
+
+    def close(self) -> None:
+        self.collector.shutdown()
+
+    # ------------------------------------------------------------------------------------------------- files
+    def save_checkpoint(self, path: str | os.PathLike) -> None:
+        n = len(self.model_buffer)
+        storage = self.model_buffer.storage
+        atomic_save({
+            "sac_loss": self.sac_loss.state_dict(), "sac_optim": self.sac_optim.state_dict(),
+            "reward": self.reward.state_dict(), "reward_optim": self.reward_optim.state_dict(),
+            "model_buffer": storage[:n].to_dict() if n else {}, "model_buffer_len": n,
+            "model_buffer_writer": self.model_buffer._writer.state_dict(),
+            "model_env_rng": self.model_env.base_env.rng.get_state(), "reward_env_rng": self.reward_env.rng.get_state(),
+            "rng": rng_state(), "state": self.state, "config": self.cfg.to_dict(),
+        }, path)
+
+    def load_checkpoint(self, path: str | os.PathLike) -> None:
+        ck = safe_load(path)
+        self.sac_loss.load_state_dict(ck["sac_loss"])
+        self.sac_optim.load_state_dict(ck["sac_optim"])
+        self.reward.load_state_dict(ck["reward"])
+        self.reward_optim.load_state_dict(ck["reward_optim"])
+        n = ck["model_buffer_len"]
+        if n:
+            # same storage positions as before; the FIFO cursor is restored after the refill
+            self.model_buffer.extend(TensorDict(ck["model_buffer"], batch_size=[n]))
+            self.model_buffer._writer.load_state_dict(ck["model_buffer_writer"])
+        self.model_env.base_env.rng.set_state(ck["model_env_rng"])
+        self.reward_env.rng.set_state(ck["reward_env_rng"])
+        set_rng_state(ck["rng"])
+        self.state = ck["state"]
