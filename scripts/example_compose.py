@@ -19,7 +19,7 @@ data, _ = collect_transitions("Hopper-v5", lambda obs: rng.uniform(-1, 1, 3), 5_
 
 # 1. World model: a 7-member Gaussian ensemble fitted on the transitions (holdout split, elites).
 model = GaussianEnsemble(obs_dim=11, act_dim=3, hidden=(200, 200))
-report = model.fit(data, FitConfig(max_epochs=20))
+report = model.fit(data, FitConfig(max_epochs=10))
 print(f"holdout MSE {min(report.holdout_mse):.4f} (target variance {report.target_variance:.4f}), "
       f"elites {report.elites}")
 

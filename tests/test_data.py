@@ -15,7 +15,7 @@ from torchrl_mlirl.trainers.sac import OnlineSACConfig
 # ------------------------------------------------------------------------------------------------ builder
 def tiny_build_config(**kw):
     sac = OnlineSACConfig(init_random_frames=500, frames_per_batch=250, eval_every=500, eval_episodes=1,
-                          eval_max_steps=100, batch_size=64, num_cells=(32, 32))
+                          eval_max_steps=100, batch_size=32, num_cells=(32, 32), utd=0.2)
     base = dict(expert_size=1500, medium_size=600, random_size=400, sac_total_frames=1000, sac=sac,
                 target_return=-1e9)
     base.update(kw)

@@ -100,7 +100,10 @@ def test_reward_phase_from_buffer_and_trajectory_estimator(parts, tmp_path):
     tr.close()
     tr = make(parts, tmp_path / "traj", reward_estimator="trajectory", num_iters=1)
     agent = tr.agent_batch()
-    assert agent.shape == (6, 30) and agent["mask"][:, 0].all()
+    assert agent.shape[0] == 6 and agent.shape[1] <= 30 and agent["mask"][:, 0].all()
+    m = agent["mask"].long()
+    assert (m[:, 1:] <= m[:, :-1]).all()  # a rollout stays ended
+    assert agent.shape[1] == 30 or m[:, -1].any()  # stopped early only once all ended
     tr.train()
     tr.close()
 

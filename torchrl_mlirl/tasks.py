@@ -42,13 +42,28 @@ TASKS: dict[str, TaskSpec] = {
     "hopper": TaskSpec("hopper", "Hopper-v5", 11, 3, "hopper", -20.272305, 3234.3),
     "halfcheetah": TaskSpec("halfcheetah", "HalfCheetah-v5", 17, 6, "halfcheetah", -280.178953, 12135.0),
     "walker2d": TaskSpec("walker2d", "Walker2d-v5", 17, 6, "walker2d", 1.629008, 4592.3),
+    # The quick-start task of scripts/train_mlirl.py (actions rescaled from [-3, 3] to [-1, 1]).
+    "inverted_pendulum": TaskSpec("inverted_pendulum", "InvertedPendulum-v5", 4, 1, "inverted_pendulum"),
 }
+
+
+def make_gym(env_id: str):
+    """``gymnasium.make(env_id)`` with actions rescaled to ``[-1, 1]`` where the env's box differs."""
+    import gymnasium as gym
+    import numpy as np
+
+    env = gym.make(env_id)
+    box = env.action_space
+    if not (np.allclose(box.low, -1.0) and np.allclose(box.high, 1.0)):
+        one = np.ones(box.shape, dtype=np.float32)
+        env = gym.wrappers.RescaleAction(env, -one, one)
+    return env
 
 
 def get_task(name_or_env_id: str) -> TaskSpec:
     """Find a task by short name (``hopper``), Gymnasium id (``Hopper-v5``) or D4RL/Minari id
     (``hopper-medium-v2``, ``mujoco/hopper/medium-v0``)."""
-    key = name_or_env_id.lower().replace("mujoco/", "")
+    key = name_or_env_id.lower().replace("mujoco/", "").replace("invertedpendulum", "inverted_pendulum")
     for name, spec in TASKS.items():
         if key == name or key == spec.env_id.lower() or key.startswith(name + "-") or key.startswith(name + "/"):
             return spec

@@ -34,7 +34,6 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Callable
 
-import gymnasium as gym
 import numpy as np
 import torch
 from tensordict import TensorDict
@@ -43,7 +42,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from tqdm.auto import tqdm
 
 from ..checkpoint import atomic_write_json
-from ..tasks import get_task
+from ..tasks import get_task, make_gym
 from ..trainers.sac import OnlineSACConfig, OnlineSACTrainer
 from .experts import load_expert
 
@@ -93,14 +92,14 @@ def collect_transitions(
     desc: str = "",
     max_episodes: int | None = None,
 ) -> tuple[TensorDict, list[dict]]:
-    """Roll out ``act`` (numpy obs → numpy action) in a fresh ``gym.make(env_id)`` until ``num_transitions``.
+    """Roll out ``act`` (numpy obs → numpy action in [-1, 1]) in a fresh env until ``num_transitions``.
 
     Episode ``i`` is reset with seed ``seed + i``. The last episode is cut at ``num_transitions`` and marked
     truncated. Returns the TED TensorDict ``[num_transitions]`` (float32) and one record per episode
     (seed, length, return, whether it ended by itself). ``max_episodes`` stops after that many episodes (the
     TensorDict is then shorter than ``num_transitions``).
     """
-    env = gym.make(env_id)
+    env = make_gym(env_id)
     obs_dim = env.observation_space.shape[0]
     act_dim = env.action_space.shape[0]
     O = np.zeros((num_transitions, obs_dim), np.float32)

@@ -9,15 +9,15 @@ Example:
 
 from __future__ import annotations
 
-from torchrl.envs import DoubleToFloat, GymEnv, TransformedEnv
+from torchrl.envs import DoubleToFloat, GymWrapper, TransformedEnv
 
-from ..tasks import get_task
+from ..tasks import get_task, make_gym
 
 
 def make_real_env(task: str, seed: int | None = None, device: str = "cpu") -> TransformedEnv:
-    """``GymEnv(<task's v5 id>)`` with float32 observations and rewards; the v5 TimeLimit of 1000 steps
-    sets ``truncated``."""
-    env = TransformedEnv(GymEnv(get_task(task).env_id, device=device), DoubleToFloat())
+    """The task's Gymnasium env (actions in ``[-1, 1]``) wrapped for TorchRL, with float32 observations and
+    rewards; the v5 TimeLimit of 1000 steps sets ``truncated``."""
+    env = TransformedEnv(GymWrapper(make_gym(get_task(task).env_id), device=device), DoubleToFloat())
     if seed is not None:
         env.set_seed(seed)
     return env

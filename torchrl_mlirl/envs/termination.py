@@ -40,6 +40,11 @@ def walker2d_termination(obs: torch.Tensor) -> torch.Tensor:
     return (~healthy).unsqueeze(-1)
 
 
+def inverted_pendulum_termination(obs: torch.Tensor) -> torch.Tensor:
+    """InvertedPendulum-v5: terminated iff non-finite or ``|obs[1]| > 0.2`` (the pole angle)."""
+    return (~_finite(obs) | (obs[..., 1].abs() > 0.2)).unsqueeze(-1)
+
+
 def never_termination(obs: torch.Tensor) -> torch.Tensor:
     """HalfCheetah-v5 and any task without a termination condition: only non-finite states terminate."""
     return (~_finite(obs)).unsqueeze(-1)
@@ -49,6 +54,7 @@ TERMINATION_FNS: dict[str, TerminationFn] = {
     "hopper": hopper_termination,
     "walker2d": walker2d_termination,
     "halfcheetah": never_termination,
+    "inverted_pendulum": inverted_pendulum_termination,
     "never": never_termination,
 }
 

@@ -195,14 +195,23 @@ class MLIRLTrainer:
                                                                                                  "action")
         if cfg.reward_agent_source != "rollouts":
             raise ValueError(f"unknown reward_agent_source {cfg.reward_agent_source!r}")
-        init = TensorDict(observation=self._reward_starts, batch_size=self._reward_starts.shape[:1])
+        env = self.reward_env
+        td = env.reset(TensorDict(observation=self._reward_starts, batch_size=env.batch_size), set_state=True)
+        obs, act, alive = [], [], []
+        live = torch.ones(env.batch_size, dtype=torch.bool)
         with set_exploration_type(ExplorationType.RANDOM):
-            ro = self.reward_env.rollout(cfg.reward_horizon, self.actor, tensordict=self.reward_env.reset(init, set_state=True),
-                                         auto_reset=False, break_when_any_done=False)
-        done = ro["next", "done"].squeeze(-1)
-        # valid up to and including the first done step of each rollout
-        mask = (done.long().cumsum(-1) - done.long()) == 0
-        return TensorDict(observation=ro["observation"], action=ro["action"], mask=mask, batch_size=ro.shape)
+            for _ in range(cfg.reward_horizon):  # stops early once every rollout has ended
+                td = self.actor(td)
+                obs.append(td["observation"])
+                act.append(td["action"])
+                alive.append(live.clone())  # valid up to and including the step that ends a rollout
+                td = env.step(td)
+                live &= ~td["next", "done"].squeeze(-1)
+                if not live.any():
+                    break
+                td = td["next"].select("observation")
+        return TensorDict(observation=torch.stack(obs, 1), action=torch.stack(act, 1), mask=torch.stack(alive, 1),
+                          batch_size=[env.batch_size[0], len(obs)])
 
     def expert_batch(self) -> TensorDict:
         T = self.cfg.reward_horizon

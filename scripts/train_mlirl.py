@@ -1,0 +1,155 @@
+#!/usr/bin/env python
+"""Offline ML-IRL: fit (or reuse) the world model, learn the reward and the policy, score in the real env.
+
+With no arguments it runs the offline quick start (InvertedPendulum-v5, data and demonstrator built here, ~15
+minutes on 2 cores). On benchmark data:
+
+    python scripts/train_mlirl.py --task hopper --dataset-type medium-expert \\
+        --experts ../shared/experts --num-demos 5 --seed 0
+
+``--dataset`` takes a local dataset folder (default: the builder's cache), ``d4rl:<id>`` or ``minari:<id>``.
+Per-cell settings come from ``torchrl_mlirl/configs/<task>-<dataset-type>.json``; ``--set key=value`` overrides
+any field of ``MLIRLConfig``. A killed run resumes from its checkpoint when started again with the same
+``--workdir``. The world model is fitted once per dataset and cached next to it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import shutil
+import sys
+from pathlib import Path
+
+import torch
+
+
+def parse_overrides(items: list[str]) -> dict:
+    out = {}
+    for item in items:
+        if "=" not in item:
+            raise SystemExit(f"--set expects key=value, got {item!r}")
+        k, v = item.split("=", 1)
+        try:
+            out[k] = json.loads(v)
+        except json.JSONDecodeError:
+            out[k] = v
+    return out
+
+
+def world_model_path(dataset_source: str, cfg, cache_root: Path) -> Path:
+    """A cache file per (dataset, architecture, fit settings, seed)."""
+    key = json.dumps({"dataset": dataset_source, "members": cfg.num_members, "elites": cfg.num_elites,
+                      "hidden": list(cfg.model_hidden), "holdout": cfg.model_holdout_fraction,
+                      "max_holdout": cfg.model_max_holdout, "epochs": cfg.model_max_epochs,
+                      "patience": cfg.model_patience, "seed": cfg.seed}, sort_keys=True)
+    digest = hashlib.sha1(key.encode()).hexdigest()[:10]
+    return cache_root / "world_models" / f"{cfg.task}-{cfg.dataset}-E{cfg.num_members}-{digest}.pt"
+
+
+def get_world_model(transitions, cfg, path: Path):
+    from torchrl_mlirl.modules import FitConfig, GaussianEnsemble
+    from torchrl_mlirl.tasks import get_task
+
+    if path.exists():
+        print(f"world model: reusing {path}", flush=True)
+        return GaussianEnsemble.load(path)
+    spec = get_task(cfg.task)
+    wm = GaussianEnsemble(spec.obs_dim, spec.act_dim, cfg.num_members, cfg.num_elites, cfg.model_hidden)
+    fit = FitConfig(holdout_fraction=cfg.model_holdout_fraction, max_holdout=cfg.model_max_holdout,
+                    max_epochs=cfg.model_max_epochs, patience=cfg.model_patience, seed=cfg.seed,
+                    checkpoint_path=str(path.with_suffix(".fit.pt")))
+    report = wm.fit(transitions, fit)
+    wm.save(path, report=json.dumps({"holdout_mse": report.holdout_mse, "elites": report.elites,
+                                     "epochs": report.epochs, "target_variance": report.target_variance,
+                                     "wall_clock_s": report.wall_clock_s}))
+    print(f"world model: {report.epochs} epochs, holdout MSE {min(report.holdout_mse):.4g} "
+          f"(target variance {report.target_variance:.4g}), saved to {path}", flush=True)
+    return wm
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--task", default=None, help="hopper | halfcheetah | walker2d (none: the quick start)")
+    p.add_argument("--dataset-type", default="medium-expert", help="medium | medium-replay | medium-expert")
+    p.add_argument("--dataset", default=None, help="local dataset dir, d4rl:<id> or minari:<id> "
+                                                   "(default: <cache>/<task>/<dataset-type>)")
+    p.add_argument("--dataset-root", default=None, help="torchrl cache root for d4rl:/minari: datasets")
+    p.add_argument("--demos", default=None, help="a saved ExpertDemos .pt file (default: roll out --experts)")
+    p.add_argument("--experts", default=None, help="folder with <task>_*.npz expert actors")
+    p.add_argument("--num-demos", type=int, default=5)
+    p.add_argument("--heldout-demos", type=int, default=2, help="extra expert episodes for the reward metric")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--config", default=None, help="a JSON config file instead of the cell's")
+    p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="override MLIRLConfig fields")
+    p.add_argument("--workdir", default=None, help="run folder (default runs/<task>-<dataset-type>-d<N>-s<seed>)")
+    p.add_argument("--results-dir", default=None, help="also copy summary.json and curve.png there, named by cell")
+    p.add_argument("--no-resume", action="store_true", help="start over even if a checkpoint exists")
+    p.add_argument("--threads", type=int, default=None)
+    a = p.parse_args(argv)
+    if a.threads:
+        torch.set_num_threads(a.threads)
+    overrides = parse_overrides(a.set)
+
+    if a.task is None:
+        from torchrl_mlirl.quickstart import run_quickstart
+
+        out = run_quickstart(a.workdir or "runs/quickstart", seed=a.seed, overrides=overrides)
+        print("\n=== quick start: InvertedPendulum-v5, real-env returns (deterministic, 10 episodes) ===")
+        print(f"learned policy (ML-IRL): {out['learned_return']:8.1f}")
+        print(f"demonstrator           : {out['demonstrator_return']:8.1f}")
+        print(f"random policy          : {out['random_return']:8.1f}")
+        print(f"reward Pearson (held-out expert): {out['reward_pearson']}")
+        print(f"wall-clock {out['wall_clock_s']:.0f} s; results in {out['workdir']}")
+        return 0
+
+    from torchrl_mlirl.config import load_config
+    from torchrl_mlirl.data import ExpertDemos, default_cache_dir, load_transitions
+    from torchrl_mlirl.plotting import plot_curve
+    from torchrl_mlirl.trainers import MLIRLTrainer
+
+    cfg = load_config(a.task, a.dataset_type, overrides={"seed": a.seed, **overrides}, path=a.config)
+    source = a.dataset or str(default_cache_dir() / cfg.task / a.dataset_type)
+    transitions = load_transitions(source, task=cfg.task, root=a.dataset_root)
+    print(f"dataset {source}: {transitions.shape[0]} transitions", flush=True)
+    if a.demos:
+        demos_all = ExpertDemos.load(a.demos)
+    elif a.experts:
+        demos_all = ExpertDemos.from_expert(a.experts, cfg.task, a.num_demos + a.heldout_demos, seed=a.seed)
+    else:
+        raise SystemExit("give --experts (expert actors to roll out) or --demos (a saved ExpertDemos file)")
+    if demos_all.num_trajectories < a.num_demos:
+        raise SystemExit(f"{a.demos} holds {demos_all.num_trajectories} trajectories, {a.num_demos} asked")
+    demos = demos_all.subset(a.num_demos)
+    eval_expert = None
+    if demos_all.num_trajectories > a.num_demos:
+        rest = ExpertDemos(demos_all.data[a.num_demos:], demos_all.lengths[a.num_demos:],
+                           demos_all.returns[a.num_demos:], demos_all.terminated[a.num_demos:],
+                           demos_all.seeds[a.num_demos:])
+        eval_expert = rest.transitions()
+    print(f"demos: {demos.num_trajectories} trajectories, lengths {demos.lengths.tolist()}, "
+          f"mean return {demos.mean_return:.1f}", flush=True)
+    cache_root = Path(source).parent if Path(source).exists() else default_cache_dir()  # next to a local dataset
+    wm = get_world_model(transitions, cfg, world_model_path(source, cfg, cache_root))
+    workdir = Path(a.workdir or f"runs/{cfg.task}-{a.dataset_type}-d{a.num_demos}-s{a.seed}")
+    if a.no_resume and workdir.exists():
+        shutil.rmtree(workdir)
+    trainer = MLIRLTrainer(cfg, transitions, demos, wm, workdir, eval_expert=eval_expert)
+    summary = trainer.train()
+    trainer.close()
+    plot_curve(summary, workdir / "curve.png")
+    if a.results_dir:
+        name = f"{cfg.task}-{a.dataset_type}-mlirl-d{a.num_demos}-s{a.seed}"
+        out = Path(a.results_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        shutil.copy(workdir / "summary.json", out / f"{name}.json")
+        shutil.copy(workdir / "curve.png", out / f"{name}.png")
+    print(f"final return {summary['final_return']:.1f} ({summary['percent_of_demonstrator']:.1f}% of the "
+          f"demonstrator's {summary['demonstrator_return']:.1f}); best {summary['best_return']:.1f}; "
+          f"reward Pearson {summary['reward_pearson']}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,59 @@
+import json
+
+import pytest
+import torch
+
+from torchrl_mlirl.config import CONFIG_DIR, MLIRLConfig, load_config
+from torchrl_mlirl.envs.termination import get_termination_fn
+from torchrl_mlirl.metrics import pearson, spearman
+from torchrl_mlirl.tasks import get_task
+
+CELLS = [f"{t}-{d}" for t in ("hopper", "halfcheetah", "walker2d") for d in ("medium", "medium-replay", "medium-expert")]
+
+
+@pytest.mark.parametrize("cell", CELLS)
+def test_every_cell_has_a_config(cell):
+    task, dataset = cell.split("-", 1)
+    cfg = load_config(task, dataset)
+    raw = json.loads((CONFIG_DIR / f"{cell}.json").read_text())
+    assert cfg.num_members == raw["num_members"] and cfg.horizon == raw["horizon"]
+    assert cfg.penalty in ("max_aleatoric", "ensemble_var", "ensemble_std")
+
+
+def test_reference_table_values():
+    assert load_config("walker2d", "medium-replay").num_members == 13
+    hc = load_config("halfcheetah", "medium-expert")
+    assert (hc.horizon, hc.penalty_coef, hc.penalty, hc.model_holdout_fraction) == (5, 4.56, "max_aleatoric", 0.05)
+
+
+def test_overrides_and_unknown_keys(tmp_path):
+    cfg = load_config("hopper", "medium", overrides={"num_iters": 3, "num_cells": [64, 64]})
+    assert cfg.num_iters == 3 and cfg.num_cells == (64, 64)
+    with pytest.raises(ValueError, match="unknown config keys"):
+        load_config("hopper", "medium", overrides={"horizn": 3})
+    with pytest.raises(FileNotFoundError):
+        load_config("hopper", "medium", path=tmp_path / "nope.json")
+    assert isinstance(MLIRLConfig().to_dict()["model_hidden"], tuple)
+
+
+def test_correlations():
+    x = torch.arange(20.0)
+    assert pearson(x, 3 * x - 2) == pytest.approx(1.0)
+    assert pearson(x, -x) == pytest.approx(-1.0)
+    assert spearman(x, torch.exp(x / 3)) == pytest.approx(1.0)
+    ties = torch.tensor([1.0, 1.0, 2.0, 3.0])
+    assert spearman(ties, torch.tensor([0.0, 0.0, 5.0, 9.0])) == pytest.approx(1.0)
+    assert pearson(torch.ones(5), x[:5]) != pearson(torch.ones(5), x[:5])  # nan for a constant input
+
+
+def test_tasks_and_termination():
+    assert get_task("hopper-medium-v2").name == "hopper"
+    assert get_task("mujoco/walker2d/medium-v0").name == "walker2d"
+    assert get_task("InvertedPendulum-v5").name == "inverted_pendulum"
+    assert get_task("halfcheetah").d4rl_normalized(-280.178953) == pytest.approx(0.0)
+    with pytest.raises(ValueError, match="unknown task"):
+        get_task("ant")
+    ip = get_termination_fn("inverted_pendulum")
+    assert ip(torch.tensor([[0.0, 0.1, 0, 0], [0.0, 0.3, 0, 0]])).squeeze(-1).tolist() == [False, True]
+    cheetah = get_termination_fn("halfcheetah")
+    assert cheetah(torch.tensor([[1e3] * 17, [float("nan")] * 17])).squeeze(-1).tolist() == [False, True]

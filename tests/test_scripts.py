@@ -1,0 +1,56 @@
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "scripts"))
+
+TINY = ["num_members=3", "num_elites=2", "model_hidden=[32,32]", "model_max_epochs=2", "horizon=3",
+        "rollout_batch=32", "sac_updates_per_iter=4", "batch_size=32", "num_iters=2", "eval_every=1",
+        "eval_episodes=1", "reward_horizon=20", "reward_rollouts_per_demo=1", "num_cells=[32,32]",
+        "reward_hidden=[32,32]"]
+
+
+def test_train_mlirl_on_local_data_caches_world_model(hopper_random, tmp_path, capsys):
+    import train_mlirl
+
+    from torchrl_mlirl.data import ExpertDemos
+    from torchrl_mlirl.data.build import write_dataset
+
+    write_dataset(hopper_random[:3000], tmp_path / "data" / "hopper" / "medium-expert", {"task": "hopper"})
+    ExpertDemos.from_transitions(hopper_random[3000:], num_trajectories=4).save(tmp_path / "demos.pt")
+    args = ["--task", "hopper", "--dataset", str(tmp_path / "data" / "hopper" / "medium-expert"), "--demos",
+            str(tmp_path / "demos.pt"), "--num-demos", "3", "--workdir", str(tmp_path / "run"), "--results-dir",
+            str(tmp_path / "results"), "--set", *TINY]
+    assert train_mlirl.main(args) == 0
+    out = capsys.readouterr().out
+    assert "final return" in out and "saved to" in out
+    summary = json.loads((tmp_path / "results" / "hopper-medium-expert-mlirl-d3-s0.json").read_text())
+    assert summary["num_demos"] == 3 and summary["sac_updates"] == 8
+    assert (tmp_path / "results" / "hopper-medium-expert-mlirl-d3-s0.png").stat().st_size > 1000
+    assert list((tmp_path / "data" / "hopper" / "world_models").glob("*.pt"))
+    # a second run (another seed's workdir) reuses the cached world model
+    assert train_mlirl.main(args[:-len(TINY) - 1] + ["--workdir", str(tmp_path / "run2"), "--set", *TINY]) == 0
+    assert "reusing" in capsys.readouterr().out
+
+
+def test_train_mlirl_needs_demos(hopper_random, tmp_path):
+    import train_mlirl
+
+    from torchrl_mlirl.data.build import write_dataset
+
+    write_dataset(hopper_random[:500], tmp_path / "d", {"task": "hopper"})
+    with pytest.raises(SystemExit, match="--experts"):
+        train_mlirl.main(["--task", "hopper", "--dataset", str(tmp_path / "d")])
+
+
+def test_readme_example_runs():
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    res = subprocess.run([sys.executable, str(ROOT / "scripts" / "example_compose.py")], capture_output=True,
+                         text=True, timeout=600, cwd=ROOT, env=env)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert "model rollout (256, 5)" in res.stdout and "mean penalty" in res.stdout

@@ -1,0 +1,52 @@
+"""Learning-curve plots (matplotlib, headless).
+
+Example:
+    >>> import tempfile, os
+    >>> from torchrl_mlirl.plotting import plot_curve
+    >>> s = {"task": "hopper", "dataset": "medium-expert", "method": "mlirl", "demonstrator_return": 3000.0,
+    ...      "curve": [{"sac_updates": 0, "return_mean": 10.0, "return_std": 1.0},
+    ...                {"sac_updates": 1000, "return_mean": 900.0, "return_std": 50.0}]}
+    >>> p = os.path.join(tempfile.mkdtemp(), "c.png"); plot_curve(s, p); os.path.exists(p)
+    True
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+
+def plot_curve(summary: dict, path: str | Path, title: str | None = None) -> None:
+    """Real-env return (mean ± std over evaluation episodes) against SAC updates, with the demonstrator's
+    return as a dashed line, and the reward correlation on a second axis where recorded."""
+    curve = summary.get("curve") or []
+    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    if curve:
+        x = [c["sac_updates"] for c in curve]
+        y = [c["return_mean"] for c in curve]
+        s = [c.get("return_std", 0.0) for c in curve]
+        ax.plot(x, y, marker="o", label=f"{summary.get('method', 'policy')} (deterministic eval)")
+        ax.fill_between(x, [a - b for a, b in zip(y, s)], [a + b for a, b in zip(y, s)], alpha=0.2)
+        corr = [c.get("reward_pearson_expert") for c in curve]
+        if any(v is not None for v in corr):
+            ax2 = ax.twinx()
+            ax2.plot(x, [float("nan") if v is None else v for v in corr], color="tab:green", ls=":", label="reward Pearson (expert)")
+            ax2.set_ylim(-1, 1)
+            ax2.set_ylabel("Pearson r_θ vs true reward")
+            ax2.legend(loc="lower right", fontsize=8)
+    demo = summary.get("demonstrator_return")
+    if demo is not None:
+        ax.axhline(demo, color="k", ls="--", label=f"demonstrator ({demo:.0f})")
+    ax.set_xlabel("SAC updates")
+    ax.set_ylabel("return (real env)")
+    ax.set_title(title or f"{summary.get('task')} {summary.get('dataset')} — {summary.get('method')} "
+                          f"(seed {summary.get('seed')}, {summary.get('num_demos')} demos)", fontsize=10)
+    ax.legend(loc="upper left", fontsize=8)
+    fig.tight_layout()
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -1,0 +1,130 @@
+"""The offline quick start of ``scripts/train_mlirl.py`` (no arguments): the whole pipeline on a small task.
+
+On a fresh machine with nothing but the repository it
+
+1. builds a demonstrator for ``InvertedPendulum-v5`` itself: a linear controller found by random search (about a
+   second), since no expert can be downloaded;
+2. builds a D4RL-style dataset without rewards for training: episodes of the controller with several levels of
+   action noise plus uniform-random episodes (the true reward is kept for evaluation only);
+3. records expert demonstrations (and held-out expert episodes for the reward-recovery metric), with seeds
+   disjoint from the dataset's;
+4. fits the world model, runs ML-IRL, and scores the learned policy, the demonstrator and a random policy in the
+   real MuJoCo env.
+
+Example:
+    >>> from torchrl_mlirl.quickstart import find_linear_controller
+    >>> K = find_linear_controller("InvertedPendulum-v5", seed=0)   # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .checkpoint import atomic_write_json
+from .config import load_config
+from .data.build import DATASET_SEED_BASE, collect_transitions, concat_datasets
+from .data.datasets import validate_transitions
+from .data.demos import ExpertDemos
+from .envs.real_env import make_real_env
+from .evaluation import evaluate_policy
+from .modules import FitConfig, GaussianEnsemble
+from .plotting import plot_curve
+from .tasks import get_task, make_gym
+from .trainers import MLIRLTrainer
+
+TASK = "inverted_pendulum"
+
+
+def find_linear_controller(env_id: str, seed: int = 0, candidates: int = 2000, scale: float = 2.0) -> np.ndarray:
+    """Random search for a linear policy ``a = clip(K·s, -1, 1)`` that survives 1000 steps on 5 test seeds."""
+    env = make_gym(env_id)
+    rng = np.random.default_rng(seed)
+
+    def episode(K, s):
+        obs, _ = env.reset(seed=s)
+        ret = 0.0
+        for _ in range(1000):
+            obs, r, term, trunc, _ = env.step(np.clip(K @ obs, -1, 1).astype(np.float32))
+            ret += r
+            if term or trunc:
+                break
+        return ret
+
+    dim = env.observation_space.shape[0]
+    for i in range(candidates):
+        K = rng.normal(size=(1, dim)) * scale
+        if episode(K, 500_000 + i) >= 1000 and min(episode(K, 600_000 + j) for j in range(5)) >= 1000:
+            return K
+    raise RuntimeError(f"no linear controller found for {env_id} in {candidates} candidates")
+
+
+def _controller(K: np.ndarray, noise: float, rng: np.random.Generator):
+    return lambda obs: np.clip(K @ obs + noise * rng.normal(size=K.shape[0]), -1, 1)
+
+
+def run_quickstart(workdir: str | Path = "runs/quickstart", seed: int = 0, overrides: dict | None = None) -> dict:
+    """Run the quick start in ``workdir``; returns (and writes) ``quickstart.json``."""
+    workdir = Path(workdir)
+    workdir.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    torch.manual_seed(seed)
+    spec = get_task(TASK)
+    print(f"[1/5] demonstrator for {spec.env_id}: a linear controller found by random search", flush=True)
+    K = find_linear_controller(spec.env_id, seed)
+    rng = np.random.default_rng(seed)
+    print("[2/5] dataset: noisy-controller and random episodes (true reward kept for scoring only)", flush=True)
+    parts = []
+    for j, (noise, size) in enumerate(((0.3, 6000), (0.6, 6000), (1.0, 4000))):
+        td, _ = collect_transitions(spec.env_id, _controller(K, noise, rng), size,
+                                    DATASET_SEED_BASE + 100_000 * j + seed, desc=f"noise {noise}")
+        parts.append(td)
+    td, _ = collect_transitions(spec.env_id, lambda o: rng.uniform(-1, 1, spec.act_dim), 4000,
+                                DATASET_SEED_BASE + 900_000 + seed, desc="random")
+    parts.append(td)
+    data = validate_transitions(concat_datasets(parts), task=TASK)
+    print(f"[3/5] {5} demonstrations of the controller (+2 held out for the reward metric)", flush=True)
+    demos_all = ExpertDemos.from_policy(TASK, _controller(K, 0.0, rng), 7, seed=seed)
+    demos = demos_all.subset(5)
+    held_out = ExpertDemos(demos_all.data[5:], demos_all.lengths[5:], demos_all.returns[5:],
+                           demos_all.terminated[5:], demos_all.seeds[5:])
+    cfg = load_config(TASK, "quickstart", overrides={"seed": seed, **(overrides or {})})
+    print(f"[4/5] world model: {cfg.num_members} members on {data.shape[0]} transitions", flush=True)
+    wm_path = workdir / "world_model.pt"
+    if wm_path.exists():
+        wm = GaussianEnsemble.load(wm_path)
+    else:
+        wm = GaussianEnsemble(spec.obs_dim, spec.act_dim, cfg.num_members, cfg.num_elites, cfg.model_hidden)
+        report = wm.fit(data, FitConfig(max_epochs=cfg.model_max_epochs, patience=cfg.model_patience, seed=seed,
+                                        checkpoint_path=str(workdir / "world_model_fit.pt")))
+        wm.save(wm_path, report=json.dumps({"holdout_mse": report.holdout_mse, "epochs": report.epochs}))
+    print(f"[5/5] ML-IRL: {cfg.num_iters} iterations × {cfg.sac_updates_per_iter} SAC updates", flush=True)
+    trainer = MLIRLTrainer(cfg, data, demos, wm, workdir / "mlirl", eval_expert=held_out.transitions())
+    summary = trainer.train()
+    trainer.close()
+    plot_curve(summary, workdir / "curve.png")
+    env = make_real_env(TASK, seed=seed + 8_000_000)
+    random_ret = evaluate_policy(env, None, 10).mean
+    demo_ret = evaluate_policy(env, _ControllerPolicy(K), 10).mean
+    out = {"task": spec.env_id, "learned_return": summary["final_return"], "best_return": summary["best_return"],
+           "demonstrator_return": demo_ret, "random_return": random_ret,
+           "reward_pearson": summary["reward_pearson"], "sac_updates": summary["sac_updates"],
+           "wall_clock_s": time.perf_counter() - t0, "workdir": str(workdir)}
+    atomic_write_json(out, workdir / "quickstart.json")
+    return out
+
+
+class _ControllerPolicy(torch.nn.Module):
+    """The linear controller as a TorchRL policy (``observation`` → ``action``)."""
+
+    def __init__(self, K: np.ndarray):
+        super().__init__()
+        self.register_buffer("K", torch.as_tensor(K, dtype=torch.float32))
+
+    def forward(self, td):
+        td.set("action", (td.get("observation") @ self.K.T).clamp(-1, 1))
+        return td
