@@ -16,7 +16,8 @@ from pathlib import Path
 
 import torch
 
-from torchrl_mlirl.data.build import DATASET_TYPES, BuildConfig, build_task, default_cache_dir
+from torchrl_mlirl.checkpoint import atomic_write_text
+from torchrl_mlirl.data.build import DATASET_TYPES, BuildConfig, build_task, datasets_table, default_cache_dir
 from torchrl_mlirl.trainers.sac import OnlineSACConfig
 
 
@@ -47,6 +48,8 @@ def main(argv=None) -> int:
         m = build_task(task, a.experts, a.cache_dir, cfg, manifest_dir=a.manifest_dir or None)
         sizes = {k: v["size"] for k, v in m["datasets"].items()}
         print(f"{task}: {sizes}; medium policy: {m.get('medium_policy', {}).get('return_stochastic')}", flush=True)
+        if a.manifest_dir:
+            atomic_write_text(datasets_table(a.manifest_dir), Path(a.manifest_dir) / "DATASETS.md")
     return 0
 
 

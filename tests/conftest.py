@@ -4,9 +4,6 @@ import numpy as np
 import pytest
 import torch
 
-# Small tensors gain nothing from a second thread, and oversubscribed threads on a shared 2-core machine are
-# several times slower.
-torch.set_num_threads(1)
 
 SHARED_EXPERTS = os.environ.get(
     "TORCHRL_MLIRL_EXPERTS", os.path.join(os.path.dirname(__file__), "..", "..", "shared", "experts")

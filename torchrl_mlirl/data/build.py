@@ -344,6 +344,35 @@ def build_task(
     return manifest
 
 
+def datasets_table(manifest_dir: str | os.PathLike) -> str:
+    """A Markdown table of every ``<task>.json`` manifest in ``manifest_dir`` (sizes, returns, stage times)."""
+    import json
+
+    rows = ["| task | dataset | transitions | episodes | return mean ± std [min, max] | build wall-clock (s) |",
+            "|---|---|---|---|---|---|"]
+    notes = []
+    for f in sorted(Path(manifest_dir).glob("*.json")):
+        m = json.loads(f.read_text())
+        stages = m.get("stages", {})
+        for name in DATASET_TYPES:
+            d = m.get("datasets", {}).get(name)
+            if d is None:
+                continue
+            wall = stages.get("sac" if name == "medium-replay" else name, {}).get("wall_clock_s")
+            rows.append(f"| {m['task']} | {name} | {d['size']} | {d['num_episodes']} | {d['return_mean']:.1f} ± "
+                        f"{d['return_std']:.1f} [{d['return_min']:.1f}, {d['return_max']:.1f}] | "
+                        f"{'' if wall is None else f'{wall:.0f}'} |")
+        mp = m.get("medium_policy")
+        if mp:
+            got = m["datasets"].get("medium", {}).get("return_mean")
+            notes.append(f"- {m['task']}: SAC stopped after {mp['sac_frames']} steps when its stochastic evaluation "
+                         f"({mp['return_stochastic']:.1f}, deterministic {mp['return_deterministic']:.1f}) reached the "
+                         f"target {mp['target_return']:.1f} (1/3 of the expert dataset's {mp['expert_return']:.1f})"
+                         + (f"; the medium dataset's episodes average {got:.1f} "
+                            f"({100 * got / mp['target_return']:.0f}% of the target)" if got is not None else ""))
+    return "\n".join(rows + [""] + notes) + "\n"
+
+
 def _episode_ids(done: torch.Tensor) -> torch.Tensor:
     """Episode id of each row of a contiguous stream whose episodes end at ``done`` rows."""
     d = done.reshape(-1).long()

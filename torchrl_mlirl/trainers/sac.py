@@ -7,12 +7,12 @@ buffer, RNG, counters) atomically at every evaluation so that a killed run resum
 Example:
     >>> import tempfile
     >>> from torchrl_mlirl.trainers.sac import OnlineSACConfig, OnlineSACTrainer
-    >>> cfg = OnlineSACConfig(total_frames=400, init_random_frames=200, frames_per_batch=100, eval_every=200,
-    ...                       eval_episodes=1, eval_max_steps=20, batch_size=32, num_cells=(32, 32))
+    >>> cfg = OnlineSACConfig(total_frames=300, init_random_frames=200, frames_per_batch=100, eval_every=300,
+    ...                       eval_episodes=1, eval_max_steps=20, batch_size=32, num_cells=(32, 32), utd=0.2)
     >>> trainer = OnlineSACTrainer("hopper", cfg, tempfile.mkdtemp(), logger=None)
     >>> state = trainer.train()
-    >>> state["frames"], len(trainer.replay_buffer)
-    (400, 400)
+    >>> state["frames"], state["updates"], len(trainer.replay_buffer)
+    (300, 40, 300)
 """
 
 from __future__ import annotations
