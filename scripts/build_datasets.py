@@ -34,13 +34,15 @@ def main(argv=None) -> int:
     p.add_argument("--target-fraction", type=float, default=1 / 3)
     p.add_argument("--sac-frames", type=int, default=1_000_000, help="upper bound of the SAC run's env steps")
     p.add_argument("--sac-eval-every", type=int, default=5_000)
-    p.add_argument("--sac-eval-episodes", type=int, default=5)
+    p.add_argument("--sac-eval-episodes", type=int, default=10)
+    p.add_argument("--sac-eval-every-near-target", type=int, default=1_000)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
     a = p.parse_args(argv)
     if a.threads:
         torch.set_num_threads(a.threads)
-    sac = OnlineSACConfig(eval_every=a.sac_eval_every, eval_episodes=a.sac_eval_episodes, num_threads=a.threads)
+    sac = OnlineSACConfig(eval_every=a.sac_eval_every, eval_episodes=a.sac_eval_episodes,
+                          eval_every_near_target=a.sac_eval_every_near_target, num_threads=a.threads)
     cfg = BuildConfig(expert_size=a.expert_size, medium_size=a.medium_size, random_size=a.random_size,
                       target_fraction=a.target_fraction, sac_total_frames=a.sac_frames, sac=sac, seed=a.seed,
                       stages=tuple(a.stages))

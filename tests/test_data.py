@@ -211,3 +211,14 @@ def test_demos_from_expert_seeds_disjoint(experts_dir):
     assert demos.seeds.tolist() == [3000, 3001]
     assert max(demos.seeds.tolist()) < DEMO_SEED_LIMIT <= DATASET_SEED_BASE
     assert demos.mean_return > 1000
+
+
+def test_sac_evaluates_more_often_near_the_target(tmp_path):
+    from torchrl_mlirl.trainers.sac import OnlineSACTrainer
+
+    cfg = OnlineSACConfig(total_frames=1000, init_random_frames=1000, frames_per_batch=250, eval_every=500,
+                          eval_every_near_target=250, near_target=-1e9, target_return=1e9, eval_episodes=1,
+                          eval_max_steps=20, num_cells=(16, 16))
+    st = OnlineSACTrainer("hopper", cfg, tmp_path, logger=None).train()
+    assert [h["frames"] for h in st["history"]] == [500, 750, 1000]
+    assert not st["reached_target"]

@@ -77,7 +77,12 @@ class OnlineSACConfig:
     """Replay capacity; the whole buffer becomes the ``medium-replay`` dataset."""
     eval_every: int = 5_000
     """Environment steps between evaluations (and checkpoints)."""
-    eval_episodes: int = 5
+    eval_every_near_target: int | None = 1_000
+    """Once an evaluation scores at least ``near_target`` × ``target_return``, evaluate every this many steps
+    instead, so that the run stops close to the target (hopper's return can double within 5k steps)."""
+    near_target: float = 0.5
+    """See ``eval_every_near_target``."""
+    eval_episodes: int = 10
     """Episodes per evaluation."""
     eval_max_steps: int = 1_000
     """Step limit of an evaluation episode."""
@@ -220,10 +225,12 @@ class OnlineSACTrainer:
                         for k, v in logs.items():
                             self.logger.log_scalar(k, v, step=st["frames"])
                 if st["frames"] >= next_eval or st["frames"] >= cfg.total_frames:
-                    next_eval += cfg.eval_every
                     ev = self._evaluate()
                     st["history"].append(ev)
                     score = ev["return_stochastic" if cfg.eval_stochastic else "return_deterministic"]
+                    near = (cfg.target_return is not None and cfg.eval_every_near_target
+                            and score >= cfg.near_target * cfg.target_return)
+                    next_eval = st["frames"] + (cfg.eval_every_near_target if near else cfg.eval_every)
                     bar.set_postfix(ret=f"{score:.0f}", target=cfg.target_return)
                     if self.logger is not None:
                         for k, v in ev.items():
