@@ -52,6 +52,7 @@ from ..metrics import pearson, percent_of, spearman
 from ..modules import GaussianEnsemble, make_qvalue, make_reward_model, make_sac_actor
 from ..objectives import MLIRLRewardLoss
 from ..tasks import get_task
+from .sac import sac_step
 
 
 class MLIRLTrainer:
@@ -178,13 +179,7 @@ class MLIRLTrainer:
 
     def sac_update(self, batch: TensorDict) -> TensorDict:
         """One SAC step (actor, critics and α in one backward) and the target update."""
-        out = self.sac_loss(batch)
-        loss = out["loss_actor"] + out["loss_qvalue"] + out["loss_alpha"]
-        self.sac_optim.zero_grad(set_to_none=True)
-        loss.backward()
-        self.sac_optim.step()
-        self.target_updater.step()
-        return out.detach()
+        return sac_step(self.sac_loss, self.sac_optim, self.target_updater, batch)
 
     @torch.no_grad()
     def agent_batch(self) -> TensorDict:

@@ -49,6 +49,19 @@ TRANSITION_KEYS = (
 )
 
 
+def sac_step(loss_module: SACLoss, optimizer: torch.optim.Optimizer, target_updater: SoftUpdate,
+             batch: TensorDict) -> TensorDict:
+    """One SAC update: actor, critics and α in a single backward (their gradients do not interact: the actor
+    loss uses detached critic parameters and the α loss a detached log-prob), then the target update."""
+    out = loss_module(batch)
+    loss = out["loss_actor"] + out["loss_qvalue"] + out["loss_alpha"]
+    optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    optimizer.step()
+    target_updater.step()
+    return out.detach()
+
+
 @dataclass
 class OnlineSACConfig:
     total_frames: int = 1_000_000
@@ -172,13 +185,7 @@ class OnlineSACTrainer:
 
     # ----------------------------------------------------------------------------------------------- train
     def _update(self) -> dict[str, float]:
-        batch = self.replay_buffer.sample(self.cfg.batch_size)
-        out = self.loss(batch)
-        loss = out["loss_actor"] + out["loss_qvalue"] + out["loss_alpha"]
-        self.optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        self.optimizer.step()
-        self.updater.step()
+        out = sac_step(self.loss, self.optimizer, self.updater, self.replay_buffer.sample(self.cfg.batch_size))
         return {"loss_actor": out["loss_actor"].item(), "loss_qvalue": out["loss_qvalue"].item(),
                 "alpha": out["alpha"].item()}
 
