@@ -113,3 +113,20 @@ def test_set_keys_and_errors():
         loss_fn(TensorDict(demo=side((4,), 0, 0).exclude("action"), policy=side((4,), 0, 1)))
     with pytest.raises(ValueError, match="estimator"):
         MLIRLRewardLoss(reward, estimator="sum")
+
+
+def test_softplus_output_is_positive_and_trains():
+    reward = make_reward_model(11, 3, output_activation="softplus")
+    loss_fn = MLIRLRewardLoss(reward)
+    td = TensorDict(expert=side((64,), 1.0, 0), agent=side((64,), -1.0, 1))
+    opt = torch.optim.Adam(loss_fn.parameters(), lr=1e-2)
+    gap0 = loss_fn(td)["reward_gap"]
+    for _ in range(20):
+        opt.zero_grad()
+        loss_fn(td)["loss_reward"].backward()
+        opt.step()
+    out = loss_fn(td)
+    assert out["reward_gap"] > gap0 and out["reward_agent"] >= 0
+    assert (reward(side((100,), -3.0, 5))["learned_reward"] >= 0).all()
+    with pytest.raises(ValueError, match="output_activation"):
+        make_reward_model(11, 3, output_activation="relu")

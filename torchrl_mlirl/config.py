@@ -103,6 +103,9 @@ class MLIRLConfig:
     """Hidden widths of r_θ."""
     reward_clamp: float | None = None
     """Clamp of r_θ's output (the reference: 10); ``None`` for none."""
+    reward_output: str | None = None
+    """``None``: a linear output (the reference); ``"softplus"``: a positive reward, i.e. a survival bias in tasks
+    whose episodes terminate (see ``RewardMLP``)."""
     # ------------------------------------------------------------------ schedule, evaluation, files
     num_iters: int = 200
     """Iterations (one rollout collection + ``sac_updates_per_iter`` SAC updates each)."""

@@ -103,7 +103,8 @@ class MLIRLTrainer:
         self.sac_loss.make_value_estimator(gamma=cfg.gamma)
         self.target_updater = SoftUpdate(self.sac_loss, tau=cfg.tau)
         self.sac_optim = torch.optim.Adam(self.sac_loss.parameters(), lr=cfg.lr)
-        self.reward = make_reward_model(d, a, cfg.reward_hidden, output_clamp=cfg.reward_clamp)
+        self.reward = make_reward_model(d, a, cfg.reward_hidden, output_clamp=cfg.reward_clamp,
+                                        output_activation=cfg.reward_output)
         self.reward_loss = MLIRLRewardLoss(self.reward, estimator=cfg.reward_estimator, gamma=cfg.reward_gamma,
                                            l2_coef=cfg.reward_l2, grad_penalty_coef=cfg.reward_grad_penalty)
         self.reward_optim = torch.optim.Adam(self.reward_loss.parameters(), lr=cfg.reward_lr,
