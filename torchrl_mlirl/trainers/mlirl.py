@@ -244,8 +244,9 @@ class MLIRLTrainer:
                 out[f"reward_pearson_{name}"] = out[f"reward_spearman_{name}"] = None
                 continue
             r = self.reward(td.select("observation", "action").copy())["learned_reward"]
-            out[f"reward_pearson_{name}"] = pearson(r, td["next", "reward"])
-            out[f"reward_spearman_{name}"] = spearman(r, td["next", "reward"])
+            for kind, fn in (("pearson", pearson), ("spearman", spearman)):
+                v = fn(r, td["next", "reward"])
+                out[f"reward_{kind}_{name}"] = v if np.isfinite(v) else None  # undefined for a constant reward
         return out
 
     def evaluate(self) -> dict:
