@@ -54,3 +54,16 @@ def test_readme_example_runs():
                          text=True, timeout=600, cwd=ROOT, env=env)
     assert res.returncode == 0, res.stderr[-2000:]
     assert "model rollout (256, 5)" in res.stdout and "mean penalty" in res.stdout
+
+
+def test_quickstart_end_to_end_tiny(tmp_path):
+    from torchrl_mlirl.quickstart import run_quickstart
+
+    tiny = {"model_max_epochs": 1, "model_hidden": [32, 32], "num_iters": 1, "sac_updates_per_iter": 5,
+            "rollout_batch": 50, "horizon": 5, "eval_every": 1, "eval_episodes": 1, "reward_rollouts_per_demo": 1}
+    out = run_quickstart(tmp_path, overrides=tiny)
+    assert out["demonstrator_return"] == 1000.0  # the controller balances for the whole episode
+    assert out["random_return"] < 100
+    assert out["sac_updates"] == 5 and out["learned_return"] is not None
+    assert json.loads((tmp_path / "quickstart.json").read_text())["task"] == "InvertedPendulum-v5"
+    assert (tmp_path / "curve.png").exists() and (tmp_path / "world_model.pt").exists()
