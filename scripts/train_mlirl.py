@@ -100,7 +100,9 @@ def main(argv=None) -> int:
         print(f"learned policy (ML-IRL): {out['learned_return']:8.1f}")
         print(f"demonstrator           : {out['demonstrator_return']:8.1f}")
         print(f"random policy          : {out['random_return']:8.1f}")
-        print(f"reward Pearson (held-out expert): {out['reward_pearson']}")
+        print("reward Pearson (held-out expert): "
+              + ("undefined: the task's true reward is a constant 1 per step" if out["reward_pearson"] is None
+                 else f"{out['reward_pearson']:.3f}"))
         print(f"wall-clock {out['wall_clock_s']:.0f} s; results in {out['workdir']}")
         return 0
 

@@ -107,11 +107,12 @@ def run_quickstart(workdir: str | Path = "runs/quickstart", seed: int = 0, overr
     summary = trainer.train()
     trainer.close()
     plot_curve(summary, workdir / "curve.png")
-    env = make_real_env(TASK, seed=seed + 8_000_000)
-    random_ret = evaluate_policy(env, None, 10).mean
-    demo_ret = evaluate_policy(env, _ControllerPolicy(K), 10).mean
-    out = {"task": spec.env_id, "learned_return": summary["final_return"], "best_return": summary["best_return"],
-           "demonstrator_return": demo_ret, "random_return": random_ret,
+    env = make_real_env(TASK, seed=seed + 8_000_000)  # the same 10 evaluation episodes for all three policies
+    scores = {name: evaluate_policy(env, policy, 10).mean
+              for name, policy in (("learned", trainer.actor), ("demonstrator", _ControllerPolicy(K)), ("random", None))}
+    out = {"task": spec.env_id, "learned_return": scores["learned"], "demonstrator_return": scores["demonstrator"],
+           "random_return": scores["random"], "last_training_eval": summary["final_return"],
+           "best_training_eval": summary["best_return"],
            "reward_pearson": summary["reward_pearson"], "sac_updates": summary["sac_updates"],
            "wall_clock_s": time.perf_counter() - t0, "workdir": str(workdir)}
     atomic_write_json(out, workdir / "quickstart.json")
