@@ -130,3 +130,12 @@ def test_early_stopping_on_plateau(hopper_random):
     model = small()
     report = model.fit(hopper_random[:800], FitConfig(max_epochs=500, patience=2, improvement=0.5, progress=False))
     assert report.epochs < 500
+
+
+def test_predict_gives_member_next_state_mean_and_variance(fitted):
+    model, _ = fitted
+    obs, act = torch.randn(9, 11), torch.rand(9, 3) * 2 - 1
+    mean, var = model.predict(obs, act)
+    dmean, logvar = model(obs, act)
+    assert mean.shape == var.shape == (4, 9, 11)
+    assert torch.allclose(mean, obs + dmean) and torch.allclose(var, logvar.exp())

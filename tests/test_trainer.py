@@ -111,5 +111,9 @@ def test_reward_phase_from_buffer_and_trajectory_estimator(parts, tmp_path):
 def test_mismatched_inputs(parts, tmp_path):
     d, demos, wm = parts
     cfg = load_config("walker2d", "medium", overrides=TINY)
-    with pytest.raises(ValueError, match="world model has dims"):
+    with pytest.raises(ValueError, match="observation dim is 11, but the env for walker2d has 17"):
         MLIRLTrainer(cfg, d, demos, wm, tmp_path)
+    bad = d.clone()
+    bad["next", "observation"][5, 0] = float("nan")
+    with pytest.raises(ValueError, match="NaN"):
+        MLIRLTrainer(load_config("hopper", "medium", overrides=TINY), bad, demos, wm, tmp_path)

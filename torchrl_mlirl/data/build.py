@@ -41,7 +41,7 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from tqdm.auto import tqdm
 
-from ..checkpoint import atomic_write_json
+from ..checkpoint import atomic_save, atomic_write_json
 from ..tasks import get_task, make_gym
 from ..trainers.sac import OnlineSACConfig, OnlineSACTrainer
 from .experts import load_expert
@@ -308,7 +308,7 @@ def build_task(
                     f"SAC on {spec.env_id} did not reach {target:.1f} in {st['frames']} steps; raise "
                     f"sac_total_frames and rerun (it resumes from {sac_dir / 'checkpoint.pt'})"
                 )
-            torch.save(trainer.actor.state_dict(), sac_dir / "medium_policy.pt")
+            atomic_save(trainer.actor.state_dict(), sac_dir / "medium_policy.pt")
             last = st["history"][-1]
             manifest["medium_policy"] = {"target_return": target, "expert_return": expert_ret, **last,
                                          "sac_frames": st["frames"], "sac_updates": st["updates"],

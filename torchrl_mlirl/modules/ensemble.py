@@ -188,6 +188,14 @@ class GaussianEnsemble(nn.Module):
 
     # ----------------------------------------------------------------------------------------- sampling
     @torch.no_grad()
+    def predict(self, obs: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Per-member mean and variance of the next state ``s + Δs`` (and of the reward): ``[E, B, out_dim]``."""
+        mean, logvar = self(obs, action)
+        d = self.obs_dim
+        mean = torch.cat([obs.expand(*mean.shape[:-1], d) + mean[..., :d], mean[..., d:]], -1)
+        return mean, logvar.exp()
+
+    @torch.no_grad()
     def sample_step(
         self, obs: torch.Tensor, action: torch.Tensor, generator: torch.Generator | None = None
     ) -> dict[str, torch.Tensor]:

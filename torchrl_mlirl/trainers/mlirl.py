@@ -44,6 +44,7 @@ from tqdm.auto import tqdm
 
 from ..checkpoint import atomic_save, atomic_write_json, rng_state, safe_load, set_rng_state
 from ..config import MLIRLConfig
+from ..data.datasets import validate_transitions
 from ..data.demos import ExpertDemos
 from ..envs import EnsembleModelEnv, LearnedReward, UncertaintyPenalty, make_real_env
 from ..evaluation import evaluate_policy
@@ -84,6 +85,7 @@ class MLIRLTrainer:
         torch.manual_seed(cfg.seed)
         np.random.seed(cfg.seed)
         d, a = self.task.obs_dim, self.task.act_dim
+        validate_transitions(transitions, task=cfg.task)
         if (world_model.obs_dim, world_model.act_dim) != (d, a):
             raise ValueError(f"world model has dims {(world_model.obs_dim, world_model.act_dim)}, task {cfg.task} has "
                              f"{(d, a)}")
