@@ -67,3 +67,16 @@ def test_quickstart_end_to_end_tiny(tmp_path):
     assert out["sac_updates"] == 5 and out["learned_return"] is not None
     assert json.loads((tmp_path / "quickstart.json").read_text())["task"] == "InvertedPendulum-v5"
     assert (tmp_path / "curve.png").exists() and (tmp_path / "world_model.pt").exists()
+
+
+def test_throughput_script_writes_json_and_table(tmp_path):
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import throughput
+
+    assert throughput.main(["--threads", "1", "--repeats", "1", "--steps", "1", "--out", str(tmp_path / "tp")]) == 0
+    res = json.loads((tmp_path / "tp.json").read_text())
+    assert {r["task"] for r in res["sac"]} == {"hopper", "halfcheetah"}
+    assert all(r["ours"]["updates_per_s"] > 0 and r["limit_updates_per_s"] > 0 for r in res["sac"])
+    assert "| hopper |" in (tmp_path / "tp.md").read_text()
+    # the analytic FLOP count of one update (method.md §9: about 1.2 GFLOP at batch 256)
+    assert 1.0e9 < throughput.sac_update_flops(17, 6) < 1.4e9
