@@ -1,0 +1,20 @@
+import torch
+
+from torchrl_mlirl.data import ExpertDemos
+from torchrl_mlirl.trainers import BCConfig, BCTrainer
+
+
+def test_bc_fits_expert_actions_and_resumes(experts_dir, tmp_path):
+    demos = ExpertDemos.from_expert(experts_dir, "hopper", 1, seed=7)
+    cfg = BCConfig(task="hopper", num_steps=300, eval_every=150, eval_episodes=1, num_cells=(64, 64), lr=1e-3)
+    tr = BCTrainer(cfg, demos, tmp_path)
+    nll0 = tr.loss(tr.buffer.sample(512))["loss_bc"].item()
+    s = tr.train()
+    nll1 = tr.loss(tr.buffer.sample(512))["loss_bc"].item()
+    assert nll1 < nll0 - 1.0  # the expert actions became far more likely
+    assert s["method"] == "bc" and s["num_demos"] == 1 and len(s["curve"]) == 2 and s["reward_pearson"] is None
+    resumed = BCTrainer(BCConfig(**{**cfg.__dict__, "num_steps": 450}), demos, tmp_path)
+    assert resumed.state["steps"] == 300
+    assert resumed.train()["gradient_steps"] == 450
+    for a, b in zip(tr.loss.parameters(), resumed.loss.parameters()):
+        assert a.shape == b.shape and not torch.equal(a, b)  # it kept training from the checkpoint
