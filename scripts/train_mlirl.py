@@ -40,12 +40,15 @@ def parse_overrides(items: list[str]) -> dict:
 
 def world_model_path(dataset_source: str, cfg, cache_root: Path) -> Path:
     """A cache file per (dataset, architecture, fit settings, seed)."""
+    reward_head = cfg.reward_source == "true"
     key = json.dumps({"dataset": dataset_source, "members": cfg.num_members, "elites": cfg.num_elites,
+                      **({"reward_head": True} if reward_head else {}),
                       "hidden": list(cfg.model_hidden), "holdout": cfg.model_holdout_fraction,
                       "max_holdout": cfg.model_max_holdout, "epochs": cfg.model_max_epochs,
                       "patience": cfg.model_patience, "seed": cfg.seed}, sort_keys=True)
     digest = hashlib.sha1(key.encode()).hexdigest()[:10]
-    return cache_root / "world_models" / f"{cfg.task}-{cfg.dataset}-E{cfg.num_members}-{digest}.pt"
+    tag = "-rew" if reward_head else ""
+    return cache_root / "world_models" / f"{cfg.task}-{cfg.dataset}-E{cfg.num_members}{tag}-{digest}.pt"
 
 
 def get_world_model(transitions, cfg, path: Path):
@@ -56,7 +59,8 @@ def get_world_model(transitions, cfg, path: Path):
         print(f"world model: reusing {path}", flush=True)
         return GaussianEnsemble.load(path)
     spec = get_task(cfg.task)
-    wm = GaussianEnsemble(spec.obs_dim, spec.act_dim, cfg.num_members, cfg.num_elites, cfg.model_hidden)
+    wm = GaussianEnsemble(spec.obs_dim, spec.act_dim, cfg.num_members, cfg.num_elites, cfg.model_hidden,
+                          predict_reward=cfg.reward_source == "true")  # a reward head only for the oracle
     fit = FitConfig(holdout_fraction=cfg.model_holdout_fraction, max_holdout=cfg.model_max_holdout,
                     max_epochs=cfg.model_max_epochs, patience=cfg.model_patience, seed=cfg.seed,
                     checkpoint_path=str(path.with_suffix(".fit.pt")))
@@ -80,6 +84,8 @@ def main(argv=None) -> int:
     p.add_argument("--experts", default=None, help="folder with <task>_*.npz expert actors")
     p.add_argument("--num-demos", type=int, default=5)
     p.add_argument("--heldout-demos", type=int, default=2, help="extra expert episodes for the reward metric")
+    p.add_argument("--method", default="mlirl", choices=["mlirl", "oracle"],
+                   help="oracle: the same model-based SAC on the TRUE reward (an upper reference, not IRL)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--config", default=None, help="a JSON config file instead of the cell's")
     p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="override MLIRLConfig fields")
@@ -111,6 +117,8 @@ def main(argv=None) -> int:
     from torchrl_mlirl.plotting import plot_curve
     from torchrl_mlirl.trainers import MLIRLTrainer
 
+    if a.method == "oracle":
+        overrides = {"reward_source": "true", **overrides}
     cfg = load_config(a.task, a.dataset_type, overrides={"seed": a.seed, **overrides}, path=a.config)
     source = a.dataset or str(default_cache_dir() / cfg.task / a.dataset_type)
     transitions = load_transitions(source, task=cfg.task, root=a.dataset_root)
@@ -134,7 +142,8 @@ def main(argv=None) -> int:
           f"mean return {demos.mean_return:.1f}", flush=True)
     cache_root = Path(source).parent if Path(source).exists() else default_cache_dir()  # next to a local dataset
     wm = get_world_model(transitions, cfg, world_model_path(source, cfg, cache_root))
-    workdir = Path(a.workdir or f"runs/{cfg.task}-{a.dataset_type}-d{a.num_demos}-s{a.seed}")
+    method = "oracle" if cfg.reward_source == "true" else "mlirl"
+    workdir = Path(a.workdir or f"runs/{cfg.task}-{a.dataset_type}-{method}-d{a.num_demos}-s{a.seed}")
     if a.no_resume and workdir.exists():
         shutil.rmtree(workdir)
     trainer = MLIRLTrainer(cfg, transitions, demos, wm, workdir, eval_expert=eval_expert)
@@ -142,12 +151,12 @@ def main(argv=None) -> int:
     trainer.close()
     plot_curve(summary, workdir / "curve.png")
     if a.results_dir:
-        name = f"{cfg.task}-{a.dataset_type}-mlirl-d{a.num_demos}-s{a.seed}"
+        name = f"{cfg.task}-{a.dataset_type}-{method}-d{a.num_demos}-s{a.seed}"
         out = Path(a.results_dir)
         out.mkdir(parents=True, exist_ok=True)
         shutil.copy(workdir / "summary.json", out / f"{name}.json")
         shutil.copy(workdir / "curve.png", out / f"{name}.png")
-    print(f"final return {summary['final_return']:.1f} ({summary['percent_of_demonstrator']:.1f}% of the "
+    print(f"{method}: final return {summary['final_return']:.1f} ({summary['percent_of_demonstrator']:.1f}% of the "
           f"demonstrator's {summary['demonstrator_return']:.1f}); best {summary['best_return']:.1f}; "
           f"reward Pearson {summary['reward_pearson']}", flush=True)
     return 0

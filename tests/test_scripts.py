@@ -80,3 +80,20 @@ def test_throughput_script_writes_json_and_table(tmp_path):
     assert "| hopper |" in (tmp_path / "tp.md").read_text()
     # the analytic FLOP count of one update (method.md §9: about 1.2 GFLOP at batch 256)
     assert 1.0e9 < throughput.sac_update_flops(17, 6) < 1.4e9
+
+
+def test_train_mlirl_oracle_method(hopper_random, tmp_path):
+    import train_mlirl
+
+    from torchrl_mlirl.data import ExpertDemos
+    from torchrl_mlirl.data.build import write_dataset
+
+    write_dataset(hopper_random[:2000], tmp_path / "hopper" / "medium", {"task": "hopper"})
+    ExpertDemos.from_transitions(hopper_random[3000:], num_trajectories=2).save(tmp_path / "demos.pt")
+    assert train_mlirl.main(["--task", "hopper", "--dataset-type", "medium", "--dataset",
+                             str(tmp_path / "hopper" / "medium"), "--demos", str(tmp_path / "demos.pt"),
+                             "--num-demos", "2", "--method", "oracle", "--workdir", str(tmp_path / "run"),
+                             "--results-dir", str(tmp_path / "res"), "--set", *TINY]) == 0
+    s = json.loads((tmp_path / "res" / "hopper-medium-oracle-d2-s0.json").read_text())
+    assert s["method"] == "oracle" and s["uses_true_reward"] is True
+    assert list((tmp_path / "hopper" / "world_models").glob("*-rew-*.pt"))

@@ -75,6 +75,10 @@ class MLIRLConfig:
     """SAC target entropy; ``None``: −|A|/2 as the reference."""
     num_cells: tuple[int, ...] = (256, 256, 256)
     """Hidden widths of the SAC actor and critics."""
+    reward_source: str = "learned"
+    """``"learned"``: ML-IRL (r_θ, learned from the demos). ``"true"``: the oracle baseline, model-based SAC on
+    the TRUE reward (MOPO): the world model's reward head on model transitions, the dataset's reward on real
+    ones, no reward phase. It needs a world model fitted with ``predict_reward=True``."""
     # ------------------------------------------------------------------ reward phase
     reward_every: int = 1
     """Take reward steps every this many iterations."""

@@ -114,8 +114,18 @@ class MLIRLTrainer:
 
         # ---------------------------------------------------------------- data
         n = transitions.shape[0]
-        real = transitions.select(*self.KEYS).clone()  # the true reward is left behind here
-        real.set(("next", "reward"), torch.zeros(n, 1))
+        if cfg.reward_source not in ("learned", "true"):
+            raise ValueError(f"reward_source must be 'learned' or 'true', got {cfg.reward_source!r}")
+        self.oracle = cfg.reward_source == "true"
+        if self.oracle and not world_model.predict_reward:
+            raise ValueError("the oracle (reward_source='true') needs a world model with predict_reward=True")
+        real = transitions.select(*self.KEYS).clone()  # the true reward is left behind here...
+        if self.oracle:  # ...except for the oracle baseline, which is trained on it by definition
+            real.set(("next", "reward"), transitions["next", "reward"].reshape(n, 1).clone())
+            if not torch.isfinite(real["next", "reward"]).all():
+                raise ValueError("the oracle needs the true reward, but the dataset's reward has NaN/inf values")
+        else:
+            real.set(("next", "reward"), torch.zeros(n, 1))
         real.set(("next", *ukey), torch.zeros(n, 1))
         self.real_buffer = self._buffer(LazyTensorStorage(n))
         self.real_buffer.extend(real)
@@ -134,9 +144,8 @@ class MLIRLTrainer:
         # ---------------------------------------------------------------- model envs and collector
         self.model_env = TransformedEnv(
             EnsembleModelEnv(world_model, transitions["observation"], [cfg.rollout_batch], self.task.termination,
-                             uncertainty_kinds=(cfg.penalty,), seed=cfg.seed),
-            Compose(LearnedReward(self.reward), UncertaintyPenalty(cfg.penalty, cfg.penalty_coef),
-                    StepCounter(max_steps=cfg.horizon)),
+                             uncertainty_kinds=(cfg.penalty,), seed=cfg.seed, use_model_reward=self.oracle),
+            Compose(*self._reward_transforms(), StepCounter(max_steps=cfg.horizon)),
         )
         starts = demos.initial_states().repeat_interleave(cfg.reward_rollouts_per_demo, 0)
         self.reward_env = EnsembleModelEnv(world_model, starts, [starts.shape[0]], self.task.termination,
@@ -155,10 +164,15 @@ class MLIRLTrainer:
         if resume and self.ckpt_path.exists():
             self.load_checkpoint(self.ckpt_path)
 
+    def _reward_transforms(self) -> list:
+        """``r_θ − λ·U`` for ML-IRL; ``r − λ·U`` (the env's or dataset's true reward) for the oracle."""
+        pen = UncertaintyPenalty(self.cfg.penalty, self.cfg.penalty_coef)
+        return [pen] if self.oracle else [LearnedReward(self.reward), pen]
+
     def _buffer(self, storage) -> TensorDictReplayBuffer:
-        cfg = self.cfg
-        relabel = Compose(LearnedReward(self.reward), UncertaintyPenalty(cfg.penalty, cfg.penalty_coef))
-        return TensorDictReplayBuffer(storage=storage, transform=relabel)
+        # ML-IRL relabels at sample time with the current r_θ; the oracle's stored rewards never go stale.
+        transform = None if self.oracle else Compose(*self._reward_transforms())
+        return TensorDictReplayBuffer(storage=storage, transform=transform)
 
     # ------------------------------------------------------------------------------------------------- steps
     def collect(self) -> TensorDict:
@@ -258,7 +272,8 @@ class MLIRLTrainer:
         ev = {"iteration": self.state["iteration"], "sac_updates": self.state["sac_updates"],
               "reward_steps": self.state["reward_steps"], **res.as_dict(),
               "percent_of_demonstrator": percent_of(res.mean, self.demos.mean_return),
-              "d4rl_normalized": self.task.d4rl_normalized(res.mean), **self.reward_correlations()}
+              "d4rl_normalized": self.task.d4rl_normalized(res.mean),
+              **({} if self.oracle else self.reward_correlations())}
         return ev
 
     # ------------------------------------------------------------------------------------------------- loop
@@ -277,7 +292,7 @@ class MLIRLTrainer:
                     out = self.sac_update(self.sample_batch())
                     st["sac_updates"] += 1
                 logs.update({k: float(out[k]) for k in ("loss_actor", "loss_qvalue", "loss_alpha", "alpha", "entropy")})
-                if st["iteration"] % cfg.reward_every == 0:
+                if not self.oracle and st["iteration"] % cfg.reward_every == 0:
                     rl = self.reward_update()
                     logs.update({k: float(v) for k, v in rl.items()})
                 st["iteration"] += 1
@@ -308,7 +323,8 @@ class MLIRLTrainer:
         final = hist[-1] if hist else {}
         best = max((h["return_mean"] for h in hist), default=None)
         return {
-            "task": self.task.name, "dataset": self.cfg.dataset, "method": "mlirl", "seed": self.cfg.seed,
+            "task": self.task.name, "dataset": self.cfg.dataset, "method": "oracle" if self.oracle else "mlirl",
+            "seed": self.cfg.seed, "uses_true_reward": self.oracle,
             "num_demos": self.demos.num_trajectories,
             "final_return": final.get("return_mean"), "best_return": best,
             "demonstrator_return": self.demos.mean_return,
