@@ -1,9 +1,16 @@
 #!/usr/bin/env python
 """Throughput of the hot paths, measured side by side in one process (interleaved repeats; median and min).
 
-Implemented so far (issue 6 item 1): the SAC update of ``torchrl_mlirl`` (TorchRL ``SACLoss`` + ``SoftUpdate``,
-one backward) against a plain-PyTorch SAC step of the same math, and the GEMM-bound limit (the update's FLOPs
-divided by the GEMM rate measured in the same run at the same sizes). Writes JSON and a Markdown table.
+Implemented so far (issue 6 items 1 and 2):
+
+1. the SAC update of ``torchrl_mlirl`` (TorchRL ``SACLoss`` + ``SoftUpdate``, one backward) against a plain-PyTorch
+   SAC step of the same math, and the GEMM-bound limit (the update's FLOPs divided by the GEMM rate measured in the
+   same run at the same sizes);
+2. one world-model training step (Gaussian NLL, Adam) of ``GaussianEnsemble`` (batched ``baddbmm``) against a
+   Python loop over separate member networks (the reference code's layout) and ``tensordict.nn.EnsembleModule``
+   (vmap), in samples/s, at several batch and ensemble sizes.
+
+Writes JSON and a Markdown table.
 
     python benchmarks/throughput.py --threads 2 --out benchmarks/throughput
 """
@@ -148,6 +155,68 @@ def bench_sac(task: str, repeats: int, steps: int) -> dict:
     return out
 
 
+# ------------------------------------------------------------------------------------------------ ensemble fit
+def member_net(i: int, o: int, hidden=(200, 200, 200, 200)) -> nn.Sequential:
+    layers, d = [], i
+    for h in hidden:
+        layers += [nn.Linear(d, h), nn.SiLU()]
+        d = h
+    return nn.Sequential(*layers, nn.Linear(d, 2 * o))  # mean and log-variance heads, fused
+
+
+def bench_ensemble(E: int, batch: int, repeats: int, steps: int, obs_dim=17, act_dim=6) -> dict:
+    from tensordict.nn import EnsembleModule, TensorDictModule
+    from torchrl.modules import MLP
+
+    from torchrl_mlirl.modules import GaussianEnsemble
+
+    ours = GaussianEnsemble(obs_dim, act_dim, num_members=E, num_elites=min(5, E))
+    opt_ours = torch.optim.Adam(ours.parameters(), lr=1e-3)
+    loop = nn.ModuleList(member_net(obs_dim + act_dim, obs_dim) for _ in range(E))
+    opt_loop = torch.optim.Adam(loop.parameters(), lr=1e-3)
+    ens = EnsembleModule(TensorDictModule(MLP(in_features=obs_dim + act_dim, out_features=2 * obs_dim, depth=4,
+                                              num_cells=200, activation_class=nn.SiLU), in_keys=["x"], out_keys=["y"]),
+                         num_copies=E, expand_input=False)
+    opt_ens = torch.optim.Adam(ens.params_td.parameters(), lr=1e-3)
+    obs, act, y = torch.randn(E, batch, obs_dim), torch.rand(E, batch, act_dim) * 2 - 1, torch.randn(E, batch, obs_dim)
+    x = torch.cat([obs, act], -1)
+
+    def nll(out):
+        mean, logvar = out.chunk(2, -1)
+        return (logvar + (y - mean).pow(2) * (-logvar).exp()).mean((-2, -1)).sum()
+
+    def step_ours():
+        loss = ours.nll_loss(obs, act, y)
+        opt_ours.zero_grad(set_to_none=True); loss.backward(); opt_ours.step()  # noqa: E702
+
+    def step_loop():
+        loss = sum(nll(m(x[i]).unsqueeze(0)) for i, m in enumerate(loop))
+        opt_loop.zero_grad(set_to_none=True); loss.backward(); opt_loop.step()  # noqa: E702
+
+    def step_ens():
+        loss = nll(ens(TensorDict(x=x, batch_size=[E, batch]))["y"])
+        opt_ens.zero_grad(set_to_none=True); loss.backward(); opt_ens.step()  # noqa: E702
+
+    runs = {"ours": step_ours, "loop": step_loop, "ensemble_module": step_ens}
+    times = {k: [] for k in runs}
+    for fn in runs.values():
+        for _ in range(3):
+            fn()
+    for _ in range(repeats):
+        for k, fn in runs.items():
+            t = time.perf_counter()
+            for _ in range(steps):
+                fn()
+            times[k].append((time.perf_counter() - t) / steps)
+    out = {"members": E, "batch_per_member": batch}
+    for k, v in times.items():
+        out[k] = {"median_ms": 1e3 * statistics.median(v), "min_ms": 1e3 * min(v),
+                  "samples_per_s": E * batch / statistics.median(v)}
+    out["ours_vs_loop"] = out["loop"]["median_ms"] / out["ours"]["median_ms"]
+    out["ours_vs_ensemble_module"] = out["ensemble_module"]["median_ms"] / out["ours"]["median_ms"]
+    return out
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--threads", type=int, default=2)
@@ -157,7 +226,9 @@ def main(argv=None) -> int:
     a = p.parse_args(argv)
     torch.set_num_threads(a.threads)
     torch.manual_seed(0)
-    res = {"threads": a.threads, "torch": torch.__version__, "sac": [bench_sac(t, a.repeats, a.steps) for t in SHAPES]}
+    res = {"threads": a.threads, "torch": torch.__version__, "sac": [bench_sac(t, a.repeats, a.steps) for t in SHAPES],
+           "ensemble": [bench_ensemble(E, b, a.repeats, max(1, a.steps // 3))
+                        for E, b in ((7, 256), (7, 1024), (12, 256))]}
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.with_suffix(".json").write_text(json.dumps(res, indent=2) + "\n")
@@ -170,6 +241,14 @@ def main(argv=None) -> int:
                      f"{r['plain']['median_ms']:.2f} / {r['plain']['min_ms']:.2f} | {r['ours_vs_plain']:.2f}× | "
                      f"{1e3 / r['limit_updates_per_s']:.2f} ms ({r['gemm_flops_per_s'] / 1e9:.0f} GFLOP/s) | "
                      f"{100 * r['ours_fraction_of_limit']:.0f}% |")
+    lines += ["", "World-model training step (Gaussian NLL + Adam, 4×200 SiLU, HalfCheetah sizes), samples/s "
+              "(median; ms median / min)", "",
+              "| members × batch | GaussianEnsemble (baddbmm) | loop over members | EnsembleModule (vmap) | "
+              "vs loop | vs EnsembleModule |", "|---|---|---|---|---|---|"]
+    for r in res["ensemble"]:
+        cell = lambda k: f"{r[k]['samples_per_s']:.0f} ({r[k]['median_ms']:.1f} / {r[k]['min_ms']:.1f})"  # noqa: E731
+        lines.append(f"| {r['members']} × {r['batch_per_member']} | {cell('ours')} | {cell('loop')} | "
+                     f"{cell('ensemble_module')} | {r['ours_vs_loop']:.2f}× | {r['ours_vs_ensemble_module']:.2f}× |")
     out.with_suffix(".md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0

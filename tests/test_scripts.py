@@ -77,7 +77,8 @@ def test_throughput_script_writes_json_and_table(tmp_path):
     res = json.loads((tmp_path / "tp.json").read_text())
     assert {r["task"] for r in res["sac"]} == {"hopper", "halfcheetah"}
     assert all(r["ours"]["updates_per_s"] > 0 and r["limit_updates_per_s"] > 0 for r in res["sac"])
-    assert "| hopper |" in (tmp_path / "tp.md").read_text()
+    assert "| hopper |" in (tmp_path / "tp.md").read_text() and "| 7 × 256 |" in (tmp_path / "tp.md").read_text()
+    assert all(r["ours"]["samples_per_s"] > 0 for r in res["ensemble"])
     # the analytic FLOP count of one update (method.md §9: about 1.2 GFLOP at batch 256)
     assert 1.0e9 < throughput.sac_update_flops(17, 6) < 1.4e9
 
