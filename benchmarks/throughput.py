@@ -103,7 +103,7 @@ def sac_update_flops(obs_dim: int, act_dim: int, n: int = 256, h: int = 256) -> 
     """Matmul FLOPs of one update: forward = 2·n·Σ in·out per layer; backward ≈ 2× forward where gradients flow."""
     actor = obs_dim * h + 2 * h * h + h * 2 * act_dim
     q = (obs_dim + act_dim) * h + 2 * h * h + h
-    fwd = lambda macs: 2 * n * macs  # noqa: E731
+    fwd = lambda macs: 2 * n * macs
     f = 0.0
     f += fwd(actor) + 2 * fwd(q)               # target: actor(s'), two target critics
     f += 2 * fwd(q) * 3                        # critic loss: forward + backward (weights and inputs)
@@ -187,15 +187,15 @@ def bench_ensemble(E: int, batch: int, repeats: int, steps: int, obs_dim=17, act
 
     def step_ours():
         loss = ours.nll_loss(obs, act, y)
-        opt_ours.zero_grad(set_to_none=True); loss.backward(); opt_ours.step()  # noqa: E702
+        opt_ours.zero_grad(set_to_none=True); loss.backward(); opt_ours.step()
 
     def step_loop():
         loss = sum(nll(m(x[i]).unsqueeze(0)) for i, m in enumerate(loop))
-        opt_loop.zero_grad(set_to_none=True); loss.backward(); opt_loop.step()  # noqa: E702
+        opt_loop.zero_grad(set_to_none=True); loss.backward(); opt_loop.step()
 
     def step_ens():
         loss = nll(ens(TensorDict(x=x, batch_size=[E, batch]))["y"])
-        opt_ens.zero_grad(set_to_none=True); loss.backward(); opt_ens.step()  # noqa: E702
+        opt_ens.zero_grad(set_to_none=True); loss.backward(); opt_ens.step()
 
     runs = {"ours": step_ours, "loop": step_loop, "ensemble_module": step_ens}
     times = {k: [] for k in runs}
@@ -246,7 +246,7 @@ def main(argv=None) -> int:
               "| members × batch | GaussianEnsemble (baddbmm) | loop over members | EnsembleModule (vmap) | "
               "vs loop | vs EnsembleModule |", "|---|---|---|---|---|---|"]
     for r in res["ensemble"]:
-        cell = lambda k: f"{r[k]['samples_per_s']:.0f} ({r[k]['median_ms']:.1f} / {r[k]['min_ms']:.1f})"  # noqa: E731
+        cell = lambda k: f"{r[k]['samples_per_s']:.0f} ({r[k]['median_ms']:.1f} / {r[k]['min_ms']:.1f})"
         lines.append(f"| {r['members']} × {r['batch_per_member']} | {cell('ours')} | {cell('loop')} | "
                      f"{cell('ensemble_module')} | {r['ours_vs_loop']:.2f}× | {r['ours_vs_ensemble_module']:.2f}× |")
     out.with_suffix(".md").write_text("\n".join(lines) + "\n")

@@ -4,7 +4,6 @@ import numpy as np
 import pytest
 import torch
 
-
 SHARED_EXPERTS = os.environ.get(
     "TORCHRL_MLIRL_EXPERTS", os.path.join(os.path.dirname(__file__), "..", "..", "shared", "experts")
 )

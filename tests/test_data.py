@@ -6,7 +6,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from torchrl_mlirl.data.build import DATASET_SEED_BASE, BuildConfig, build_task, read_dataset
+from torchrl_mlirl.data.build import DATASET_SEED_BASE, BuildConfig, build_task
 from torchrl_mlirl.data.datasets import load_d4rl_hdf5, load_transitions, validate_transitions
 from torchrl_mlirl.data.demos import DEMO_SEED_LIMIT, ExpertDemos
 from torchrl_mlirl.trainers.sac import OnlineSACConfig

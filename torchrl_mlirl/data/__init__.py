@@ -5,6 +5,17 @@ from .datasets import canonicalize, load_d4rl_hdf5, load_transitions, validate_t
 from .demos import ExpertDemos
 from .experts import NpzExpertActor, load_expert
 
-__all__ = ["BuildConfig", "DATASET_TYPES", "ExpertDemos", "NpzExpertActor", "build_task", "canonicalize",
-           "collect_transitions", "default_cache_dir", "load_d4rl_hdf5", "load_expert", "load_transitions",
-           "validate_transitions"]
+__all__ = [
+           "DATASET_TYPES",
+           "BuildConfig",
+           "ExpertDemos",
+           "NpzExpertActor",
+           "build_task",
+           "canonicalize",
+           "collect_transitions",
+           "default_cache_dir",
+           "load_d4rl_hdf5",
+           "load_expert",
+           "load_transitions",
+           "validate_transitions",
+]

@@ -97,7 +97,7 @@ def _load_local(path: Path) -> TensorDict:
     data = path / "data" if (path / "data").is_dir() else path
     try:
         return TensorDict.load_memmap(data).to_tensordict()
-    except Exception as e:  # noqa: BLE001 - re-raised with the path
+    except Exception as e:
         raise ValueError(f"{path} is not a TensorDict memmap dataset folder: {e}") from e
 
 

@@ -21,7 +21,7 @@ Example:
 from __future__ import annotations
 
 import os
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 import torch
@@ -79,7 +79,7 @@ class ExpertDemos:
         """``[N, d]`` first observation of each trajectory (start states of the reward step's model rollouts)."""
         return self.data["observation"][:, 0]
 
-    def subset(self, num: int) -> "ExpertDemos":
+    def subset(self, num: int) -> ExpertDemos:
         """The first ``num`` trajectories."""
         if not 0 < num <= self.num_trajectories:
             raise ValueError(f"asked for {num} demos, have {self.num_trajectories}")
@@ -89,7 +89,7 @@ class ExpertDemos:
 
     # --------------------------------------------------------------------------------------------- building
     @classmethod
-    def from_episodes(cls, episodes: list[TensorDict], seeds: list[int] | None = None) -> "ExpertDemos":
+    def from_episodes(cls, episodes: list[TensorDict], seeds: list[int] | None = None) -> ExpertDemos:
         """Pad a list of flat episode TensorDicts (TED layout) into demos."""
         if not episodes:
             raise ValueError("no episodes given")
@@ -111,7 +111,7 @@ class ExpertDemos:
 
     @classmethod
     def from_transitions(cls, td: TensorDict, num_trajectories: int | None = None,
-                         complete_only: bool = True) -> "ExpertDemos":
+                         complete_only: bool = True) -> ExpertDemos:
         """Take trajectories from a dataset split by its ``episode`` ids (in order of appearance).
 
         ``complete_only`` skips episodes that were cut (neither terminated nor reaching the 1000-step limit).
@@ -135,7 +135,7 @@ class ExpertDemos:
 
     @classmethod
     def from_policy(cls, task: str, act: Callable[[np.ndarray], np.ndarray], num_trajectories: int,
-                    seed: int = 0, max_steps: int = 1000) -> "ExpertDemos":
+                    seed: int = 0, max_steps: int = 1000) -> ExpertDemos:
         """Roll out ``act`` (numpy obs → numpy action) for ``num_trajectories`` episodes of the real env.
 
         Episode i uses env seed ``seed * 1000 + i`` (below ``DEMO_SEED_LIMIT``, disjoint from dataset seeds).
@@ -152,7 +152,7 @@ class ExpertDemos:
 
     @classmethod
     def from_expert(cls, expert_path: str | os.PathLike, task: str, num_trajectories: int, seed: int = 0,
-                    stochastic: bool = False) -> "ExpertDemos":
+                    stochastic: bool = False) -> ExpertDemos:
         """Demos of the ``.npz`` expert actor of ``task`` (deterministic by default)."""
         from .build import torch_policy_fn
         from .experts import load_expert
@@ -166,7 +166,7 @@ class ExpertDemos:
                      "returns": self.returns, "terminated": self.terminated, "seeds": self.seeds}, path)
 
     @classmethod
-    def load(cls, path: str | os.PathLike) -> "ExpertDemos":
+    def load(cls, path: str | os.PathLike) -> ExpertDemos:
         ck = safe_load(path)
         return cls(TensorDict(ck["data"], batch_size=ck["shape"]), ck["lengths"], ck["returns"], ck["terminated"],
                    ck["seeds"])

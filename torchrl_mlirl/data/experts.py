@@ -50,7 +50,7 @@ class NpzExpertActor(nn.Module):
         self.stochastic = stochastic
 
     @classmethod
-    def from_npz(cls, path: str | os.PathLike, stochastic: bool = False) -> "NpzExpertActor":
+    def from_npz(cls, path: str | os.PathLike, stochastic: bool = False) -> NpzExpertActor:
         with np.load(path) as z:
             return cls({k: torch.from_numpy(z[k]) for k in z.files}, stochastic=stochastic)
 

@@ -6,5 +6,12 @@ from .penalty import PENALTY_KINDS, UncertaintyPenalty, compute_uncertainty
 from .real_env import make_real_env
 from .termination import get_termination_fn
 
-__all__ = ["EnsembleModelEnv", "LearnedReward", "PENALTY_KINDS", "UncertaintyPenalty", "compute_uncertainty",
-           "get_termination_fn", "make_real_env"]
+__all__ = [
+           "PENALTY_KINDS",
+           "EnsembleModelEnv",
+           "LearnedReward",
+           "UncertaintyPenalty",
+           "compute_uncertainty",
+           "get_termination_fn",
+           "make_real_env",
+]

@@ -23,9 +23,9 @@ from __future__ import annotations
 import math
 import os
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Sequence
 
 import torch
 from tensordict import TensorDict
@@ -402,7 +402,7 @@ class GaussianEnsemble(nn.Module):
         atomic_save({"config": self.config(), "state_dict": self.state_dict(), "extra": extra}, path)
 
     @classmethod
-    def load(cls, path: str | os.PathLike) -> "GaussianEnsemble":
+    def load(cls, path: str | os.PathLike) -> GaussianEnsemble:
         ck = safe_load(path)
         model = cls(**ck["config"])
         model.load_state_dict(ck["state_dict"])
