@@ -24,7 +24,8 @@ from torchrl_mlirl.trainers.sac import OnlineSACConfig
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--tasks", nargs="+", default=["hopper", "halfcheetah", "walker2d"])
-    p.add_argument("--experts", required=True, help="folder holding <task>_*.npz expert actors (or one .npz)")
+    p.add_argument("--experts", default=None, help="folder holding <task>_*.npz expert actors (or one .npz)")
+    p.add_argument("--table-only", action="store_true", help="only regenerate <manifest-dir>/DATASETS.md")
     p.add_argument("--cache-dir", default=None, help=f"dataset root (default {default_cache_dir()})")
     p.add_argument("--manifest-dir", default="benchmarks/datasets", help="where to copy manifests ('' to skip)")
     p.add_argument("--stages", nargs="+", default=list(DATASET_TYPES), choices=DATASET_TYPES)
@@ -39,6 +40,11 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
     a = p.parse_args(argv)
+    if a.table_only:
+        atomic_write_text(datasets_table(a.manifest_dir), Path(a.manifest_dir) / "DATASETS.md")
+        return 0
+    if not a.experts:
+        p.error("--experts is required to build")
     if a.threads:
         torch.set_num_threads(a.threads)
     sac = OnlineSACConfig(eval_every=a.sac_eval_every, eval_episodes=a.sac_eval_episodes,
