@@ -34,7 +34,7 @@ from tqdm.auto import tqdm
 from ..checkpoint import atomic_save, atomic_write_json, rng_state, safe_load, set_rng_state
 from ..data.demos import ExpertDemos
 from ..envs import make_real_env
-from ..evaluation import evaluate_policy
+from ..evaluation import evaluate_policy, run_summary
 from ..metrics import percent_of
 from ..modules import make_sac_actor
 from ..tasks import get_task
@@ -127,13 +127,6 @@ class BCTrainer:
         return summary
 
     def summary(self) -> dict:
-        hist = self.state["history"]
-        final = hist[-1] if hist else {}
-        return {"task": self.task.name, "dataset": self.cfg.dataset, "method": "bc", "seed": self.cfg.seed,
-                "num_demos": self.demos.num_trajectories, "final_return": final.get("return_mean"),
-                "best_return": max((h["return_mean"] for h in hist), default=None),
-                "demonstrator_return": self.demos.mean_return,
-                "percent_of_demonstrator": final.get("percent_of_demonstrator"),
-                "d4rl_normalized": final.get("d4rl_normalized"), "reward_pearson": None,
-                "sac_updates": 0, "gradient_steps": self.state["steps"], "wall_clock_s": self.state["wall_clock_s"],
-                "config": dataclasses.asdict(self.cfg), "curve": hist}
+        return run_summary(self.task.name, self.cfg.dataset, "bc", self.cfg.seed, self.demos, self.state["history"],
+                           sac_updates=0, gradient_steps=self.state["steps"], wall_clock_s=self.state["wall_clock_s"],
+                           config=dataclasses.asdict(self.cfg))

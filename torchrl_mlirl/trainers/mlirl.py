@@ -47,7 +47,7 @@ from ..config import MLIRLConfig
 from ..data.datasets import validate_transitions
 from ..data.demos import ExpertDemos
 from ..envs import EnsembleModelEnv, LearnedReward, UncertaintyPenalty, make_real_env
-from ..evaluation import evaluate_policy
+from ..evaluation import evaluate_policy, run_summary
 from ..loggers import make_logger
 from ..metrics import pearson, percent_of, spearman
 from ..modules import GaussianEnsemble, make_qvalue, make_reward_model, make_sac_actor
@@ -319,24 +319,17 @@ class MLIRLTrainer:
         return summary
 
     def summary(self) -> dict:
-        hist = self.state["history"]
-        final = hist[-1] if hist else {}
-        best = max((h["return_mean"] for h in hist), default=None)
-        return {
-            "task": self.task.name, "dataset": self.cfg.dataset, "method": "oracle" if self.oracle else "mlirl",
-            "seed": self.cfg.seed, "uses_true_reward": self.oracle,
-            "num_demos": self.demos.num_trajectories,
-            "final_return": final.get("return_mean"), "best_return": best,
-            "demonstrator_return": self.demos.mean_return,
-            "percent_of_demonstrator": final.get("percent_of_demonstrator"),
-            "d4rl_normalized": final.get("d4rl_normalized"),
-            "reward_pearson": final.get("reward_pearson_expert", final.get("reward_pearson_dataset")),
-            "reward_pearson_dataset": final.get("reward_pearson_dataset"),
-            "reward_spearman_expert": final.get("reward_spearman_expert"),
-            "sac_updates": self.state["sac_updates"], "reward_steps": self.state["reward_steps"],
-            "iterations": self.state["iteration"], "wall_clock_s": self.state["wall_clock_s"],
-            "config": self.cfg.to_dict(), "curve": hist,
-        }
+        final = self.state["history"][-1] if self.state["history"] else {}
+        st = self.state
+        return run_summary(
+            self.task.name, self.cfg.dataset, "oracle" if self.oracle else "mlirl", self.cfg.seed, self.demos,
+            st["history"], uses_true_reward=self.oracle,
+            reward_pearson=final.get("reward_pearson_expert", final.get("reward_pearson_dataset")),
+            reward_pearson_dataset=final.get("reward_pearson_dataset"),
+            reward_spearman_expert=final.get("reward_spearman_expert"),
+            sac_updates=st["sac_updates"], reward_steps=st["reward_steps"], iterations=st["iteration"],
+            wall_clock_s=st["wall_clock_s"], config=self.cfg.to_dict(),
+        )
 
     def close(self) -> None:
         self.collector.shutdown()
