@@ -1,0 +1,59 @@
+import pytest
+import torch
+from tensordict import TensorDict
+
+from torchrl_mlirl.modules import make_qvalue, make_sac_actor
+from torchrl_mlirl.objectives import IQLearnLoss
+
+
+def side(n, shift, seed, terminal_every=0):
+    g = torch.Generator().manual_seed(seed)
+    term = torch.zeros(n, 1, dtype=torch.bool)
+    if terminal_every:
+        term[::terminal_every] = True
+    return TensorDict(observation=torch.randn(n, 11, generator=g) + shift,
+                      action=(torch.rand(n, 3, generator=g) * 2 - 1) * 0.5 + 0.4 * shift,
+                      next=TensorDict(observation=torch.randn(n, 11, generator=g) + shift, terminated=term,
+                                      batch_size=[n]), batch_size=[n])
+
+
+def make(**kw):
+    torch.manual_seed(0)
+    return IQLearnLoss(make_sac_actor(11, 3, (64, 64)), make_qvalue(11, 3, (64, 64)), **kw)
+
+
+def test_losses_and_gradients_reach_the_right_networks():
+    loss_fn = make()
+    out = loss_fn(TensorDict(expert=side(32, 1.0, 0), policy=side(32, -1.0, 1)))
+    actor_params = list(loss_fn.actor_network_params.values(True, True))
+    q_params = list(loss_fn.qvalue_network_params.values(True, True))
+    gq = torch.autograd.grad(out["loss_qvalue"], actor_params + q_params, allow_unused=True)
+    assert all(g is None or g.abs().sum() == 0 for g in gq[: len(actor_params)])  # the Q loss leaves π alone
+    assert all(g is not None and torch.isfinite(g).all() for g in gq[len(actor_params):])
+    ga = torch.autograd.grad(out["loss_actor"], actor_params + q_params, allow_unused=True)
+    assert all(g is None or g.abs().sum() == 0 for g in ga[len(actor_params):])  # the actor loss leaves Q alone
+    assert any(g is not None and g.abs().sum() > 0 for g in ga[: len(actor_params)])
+
+
+def test_training_raises_the_implicit_reward_of_expert_pairs():
+    loss_fn = make()
+    expert, policy = side(128, 1.0, 0, terminal_every=16), side(128, -1.0, 1)
+    td = TensorDict(expert=expert, policy=policy)
+    opt = torch.optim.Adam(loss_fn.parameters(), lr=1e-3)
+    for _ in range(150):
+        out = loss_fn(td)
+        opt.zero_grad()
+        (out["loss_qvalue"] + out["loss_actor"]).backward()
+        opt.step()
+    assert loss_fn.reward(expert).mean() > loss_fn.reward(policy).mean() + 0.1
+    assert torch.isfinite(out["loss_qvalue"])
+
+
+def test_expert_only_and_errors():
+    loss_fn = make(chi2_coef=None)
+    out = loss_fn(TensorDict(expert=side(8, 0.0, 0)))
+    assert "reward_policy" not in out.keys() and torch.isfinite(out["loss_qvalue"])
+    with pytest.raises(KeyError, match="'expert' sub-TensorDict"):
+        loss_fn(TensorDict(policy=side(8, 0.0, 0)))
+    with pytest.raises(KeyError, match="lacks"):
+        loss_fn(TensorDict(expert=side(8, 0.0, 0).exclude(("next", "terminated"))))

@@ -1,0 +1,163 @@
+"""``IQLearnLoss``: offline inverse soft-Q learning (Garg et al., 2021, "IQ-Learn") as a TorchRL ``LossModule``.
+
+With the soft value ``V(s) = E_{a~π}[Q(s, a) − α log π(a|s)]`` and ``y(s, a, s') = Q(s, a) − γ(1 − d) V(s')`` (the
+implicit reward), the critic minimises the χ²-regularised inverse objective
+
+    loss_qvalue = −E_expert[y] + E_ρ[V(s) − γ(1 − d) V(s')] + 1/(4c) · E_expert[y²]
+
+and the actor is the soft-greedy policy of Q (SAC's actor loss ``E_ρ[α log π(ã|s) − Q(s, ã)]``).
+
+Choices the paper leaves open, made here: ρ (the "policy" distribution of the value term) is the mixture of the
+expert batch and an optional ``policy`` batch of offline dataset transitions (expert only if absent: the paper's
+offline setting); one Q-network without a target network; a fixed temperature ``alpha``; the χ² term on expert
+pairs; terminal states bootstrap nothing (``1 − terminated``). The recovered reward is ``y`` (see ``reward``).
+
+Example:
+    >>> import torch
+    >>> from tensordict import TensorDict
+    >>> from torchrl_mlirl.modules import make_qvalue, make_sac_actor
+    >>> from torchrl_mlirl.objectives import IQLearnLoss
+    >>> loss_fn = IQLearnLoss(make_sac_actor(11, 3, (32, 32)), make_qvalue(11, 3, (32, 32)))
+    >>> def side(n):
+    ...     return TensorDict(observation=torch.randn(n, 11), action=torch.rand(n, 3) * 2 - 1,
+    ...                       next=TensorDict(observation=torch.randn(n, 11),
+    ...                                       terminated=torch.zeros(n, 1, dtype=torch.bool), batch_size=[n]),
+    ...                       batch_size=[n])
+    >>> out = loss_fn(TensorDict(expert=side(16), policy=side(16)))
+    >>> (out["loss_qvalue"] + out["loss_actor"]).backward()
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModule, TensorDictParams
+from tensordict.utils import NestedKey
+from torchrl.objectives import LossModule
+
+
+class IQLearnLoss(LossModule):
+    """Offline IQ-Learn.
+
+    Args:
+        actor_network: a probabilistic actor writing ``action`` and ``action_log_prob``.
+        qvalue_network: ``(observation, action) → state_action_value``.
+        gamma: discount.
+        alpha: fixed entropy temperature.
+        chi2_coef: ``c`` of the χ² regulariser ``1/(4c)·E[y²]`` (``None`` disables it).
+
+    Input: sub-TensorDicts ``expert`` and (optional) ``policy`` with ``observation``, ``action``,
+    ``("next", "observation")`` and ``("next", "terminated")``. Output: ``loss_qvalue``, ``loss_actor`` and the
+    detached ``reward_expert``/``reward_policy`` (mean implicit reward) and ``value_expert``.
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        """Keys read by the loss.
+
+        Attributes:
+            expert: sub-TensorDict of expert transitions.
+            policy: sub-TensorDict of other (offline dataset) transitions; optional.
+            observation: observation key.
+            action: action key.
+            log_prob: the actor's log-probability key.
+            value: the Q-network's output key.
+            terminated: termination flag under ``"next"``.
+        """
+
+        expert: NestedKey = "expert"
+        policy: NestedKey = "policy"
+        observation: NestedKey = "observation"
+        action: NestedKey = "action"
+        log_prob: NestedKey = "action_log_prob"
+        value: NestedKey = "state_action_value"
+        terminated: NestedKey = "terminated"
+
+    default_keys = _AcceptedKeys
+    tensor_keys: _AcceptedKeys
+    out_keys = ["loss_qvalue", "loss_actor", "reward_expert", "reward_policy", "value_expert"]
+    actor_network: TensorDictModule
+    actor_network_params: TensorDictParams
+    target_actor_network_params: TensorDictParams
+    qvalue_network: TensorDictModule
+    qvalue_network_params: TensorDictParams
+    target_qvalue_network_params: TensorDictParams
+
+    def __init__(self, actor_network: TensorDictModule, qvalue_network: TensorDictModule, *, gamma: float = 0.99,
+                 alpha: float = 0.01, chi2_coef: float | None = 0.5):
+        super().__init__()
+        self.gamma, self.alpha, self.chi2_coef = float(gamma), float(alpha), chi2_coef
+        self.convert_to_functional(actor_network, "actor_network", create_target_params=False)
+        self.convert_to_functional(qvalue_network, "qvalue_network", create_target_params=False)
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        pass
+
+    def _q(self, obs: torch.Tensor, act: torch.Tensor, params: TensorDictParams) -> torch.Tensor:
+        k = self.tensor_keys
+        td = TensorDict({k.observation: obs, k.action: act}, batch_size=obs.shape[:-1])
+        with params.to_module(self.qvalue_network):
+            return self.qvalue_network(td).get(k.value).squeeze(-1)
+
+    def _pi(self, obs: torch.Tensor, params: TensorDictParams) -> tuple[torch.Tensor, torch.Tensor]:
+        k = self.tensor_keys
+        with params.to_module(self.actor_network):
+            td = self.actor_network(TensorDict({k.observation: obs}, batch_size=obs.shape[:-1]))
+        return td.get(k.action), td.get(k.log_prob)
+
+    def _value(self, obs: torch.Tensor) -> torch.Tensor:
+        """Soft value with the actor held fixed: gradients reach Q only."""
+        with torch.no_grad():
+            a, logp = self._pi(obs, self.actor_network_params.detach())
+        return self._q(obs, a, self.qvalue_network_params) - self.alpha * logp
+
+    def _side(self, td: TensorDictBase, key: NestedKey, required: bool) -> TensorDictBase | None:
+        side = td.get(key, None)
+        if side is None:
+            if required:
+                raise KeyError(f"IQLearnLoss needs an {key!r} sub-TensorDict")
+            return None
+        k = self.tensor_keys
+        need = [k.observation, k.action, ("next", k.observation), ("next", k.terminated)]
+        missing = [n for n in need if n not in side.keys(include_nested=True)]
+        if missing:
+            raise KeyError(f"{key} batch lacks {missing}")
+        return side
+
+    def reward(self, td: TensorDictBase) -> torch.Tensor:
+        """The recovered reward ``y(s, a, s') = Q(s, a) − γ(1 − d)V(s')`` of flat transitions ``[B]``."""
+        k = self.tensor_keys
+        with torch.no_grad():
+            not_done = 1.0 - td.get(("next", k.terminated)).reshape(td.shape).float()
+            return (self._q(td.get(k.observation), td.get(k.action), self.qvalue_network_params)
+                    - self.gamma * not_done * self._value(td.get(("next", k.observation))))
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        k = self.tensor_keys
+        expert = self._side(tensordict, k.expert, True)
+        policy = self._side(tensordict, k.policy, False)
+        keys = (k.observation, k.action, ("next", k.observation), ("next", k.terminated))
+        mix = expert if policy is None else torch.cat([expert.select(*keys), policy.select(*keys)], 0)
+
+        def next_value(side):
+            not_done = 1.0 - side.get(("next", k.terminated)).reshape(side.shape).float()
+            return not_done * self._value(side.get(("next", k.observation)))
+
+        y_expert = self._q(expert.get(k.observation), expert.get(k.action), self.qvalue_network_params) \
+            - self.gamma * next_value(expert)
+        value_term = (self._value(mix.get(k.observation)) - self.gamma * next_value(mix)).mean()
+        loss_q = -y_expert.mean() + value_term
+        if self.chi2_coef:
+            loss_q = loss_q + y_expert.pow(2).mean() / (4 * self.chi2_coef)
+        # actor: soft-greedy w.r.t. Q (critic parameters detached)
+        obs = mix.get(k.observation)
+        a, logp = self._pi(obs, self.actor_network_params)
+        q_pi = self._q(obs, a, self.qvalue_network_params.detach())
+        loss_actor = (self.alpha * logp - q_pi).mean()
+        out = {"loss_qvalue": loss_q, "loss_actor": loss_actor, "reward_expert": y_expert.detach().mean(),
+               "value_expert": self._value(expert.get(k.observation)).detach().mean()}
+        if policy is not None:
+            out["reward_policy"] = self.reward(policy).mean()
+        return TensorDict(out, batch_size=[])
