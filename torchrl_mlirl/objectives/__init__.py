@@ -2,5 +2,6 @@
 
 from .iqlearn import IQLearnLoss
 from .mlirl import MLIRLRewardLoss
+from .valuedice import ValueDICELoss
 
-__all__ = ["IQLearnLoss", "MLIRLRewardLoss"]
+__all__ = ["IQLearnLoss", "MLIRLRewardLoss", "ValueDICELoss"]
