@@ -84,12 +84,14 @@ def main(argv=None) -> int:
     p.add_argument("--experts", default=None, help="folder with <task>_*.npz expert actors")
     p.add_argument("--num-demos", type=int, default=5)
     p.add_argument("--heldout-demos", type=int, default=2, help="extra expert episodes for the reward metric")
-    p.add_argument("--method", default="mlirl", choices=["mlirl", "oracle"],
-                   help="oracle: the same model-based SAC on the TRUE reward (an upper reference, not IRL)")
+    p.add_argument("--method", default="mlirl", choices=["mlirl", "oracle", "bc"],
+                   help="oracle: the same model-based SAC on the TRUE reward (an upper reference, not IRL); "
+                        "bc: behaviour cloning on the demos (--set takes BCConfig fields)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--config", default=None, help="a JSON config file instead of the cell's")
     p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="override MLIRLConfig fields")
-    p.add_argument("--workdir", default=None, help="run folder (default runs/<task>-<dataset-type>-d<N>-s<seed>)")
+    p.add_argument("--workdir", default=None,
+                   help="run folder (default runs/<task>-<dataset-type>-<method>-d<N>-s<seed>)")
     p.add_argument("--results-dir", default=None, help="also copy summary.json and curve.png there, named by cell")
     p.add_argument("--no-resume", action="store_true", help="start over even if a checkpoint exists")
     p.add_argument("--threads", type=int, default=None)
@@ -113,53 +115,73 @@ def main(argv=None) -> int:
         return 0
 
     from torchrl_mlirl.config import load_config
-    from torchrl_mlirl.data import ExpertDemos, default_cache_dir, load_transitions
-    from torchrl_mlirl.plotting import plot_curve
-    from torchrl_mlirl.trainers import MLIRLTrainer
+    from torchrl_mlirl.data import default_cache_dir, load_transitions
+    from torchrl_mlirl.trainers import BCConfig, BCTrainer, MLIRLTrainer
 
-    if a.method == "oracle":
-        overrides = {"reward_source": "true", **overrides}
-    cfg = load_config(a.task, a.dataset_type, overrides={"seed": a.seed, **overrides}, path=a.config)
-    source = a.dataset or str(default_cache_dir() / cfg.task / a.dataset_type)
-    transitions = load_transitions(source, task=cfg.task, root=a.dataset_root)
-    print(f"dataset {source}: {transitions.shape[0]} transitions", flush=True)
+    demos, eval_expert = load_demos(a)
+    print(f"demos: {demos.num_trajectories} trajectories, lengths {demos.lengths.tolist()}, "
+          f"mean return {demos.mean_return:.1f}", flush=True)
+    name = f"{a.task}-{a.dataset_type}-{a.method}-d{a.num_demos}-s{a.seed}"
+    workdir = Path(a.workdir or f"runs/{name}")
+    if a.no_resume and workdir.exists():
+        shutil.rmtree(workdir)
+    if a.method == "bc":  # demos only: no dataset, no world model
+        try:
+            bc_cfg = BCConfig(task=a.task, dataset=a.dataset_type, seed=a.seed, **overrides)
+        except TypeError as e:
+            raise SystemExit(f"--set for bc takes BCConfig fields: {e}") from None
+        summary = BCTrainer(bc_cfg, demos, workdir).train()
+    else:
+        if a.method == "oracle":
+            overrides = {"reward_source": "true", **overrides}
+        cfg = load_config(a.task, a.dataset_type, overrides={"seed": a.seed, **overrides}, path=a.config)
+        source = a.dataset or str(default_cache_dir() / cfg.task / a.dataset_type)
+        transitions = load_transitions(source, task=cfg.task, root=a.dataset_root)
+        print(f"dataset {source}: {transitions.shape[0]} transitions", flush=True)
+        cache_root = Path(source).parent if Path(source).exists() else default_cache_dir()  # next to local data
+        wm = get_world_model(transitions, cfg, world_model_path(source, cfg, cache_root))
+        trainer = MLIRLTrainer(cfg, transitions, demos, wm, workdir, eval_expert=eval_expert)
+        summary = trainer.train()
+        trainer.close()
+    finish(summary, workdir, name, a.results_dir)
+    return 0
+
+
+def load_demos(a):
+    """The first ``--num-demos`` trajectories, and the held-out rest as transitions for the reward metric."""
+    from torchrl_mlirl.data import ExpertDemos
+
     if a.demos:
         demos_all = ExpertDemos.load(a.demos)
     elif a.experts:
-        demos_all = ExpertDemos.from_expert(a.experts, cfg.task, a.num_demos + a.heldout_demos, seed=a.seed)
+        demos_all = ExpertDemos.from_expert(a.experts, a.task, a.num_demos + a.heldout_demos, seed=a.seed)
     else:
         raise SystemExit("give --experts (expert actors to roll out) or --demos (a saved ExpertDemos file)")
     if demos_all.num_trajectories < a.num_demos:
         raise SystemExit(f"{a.demos} holds {demos_all.num_trajectories} trajectories, {a.num_demos} asked")
-    demos = demos_all.subset(a.num_demos)
     eval_expert = None
     if demos_all.num_trajectories > a.num_demos:
-        rest = ExpertDemos(demos_all.data[a.num_demos:], demos_all.lengths[a.num_demos:],
-                           demos_all.returns[a.num_demos:], demos_all.terminated[a.num_demos:],
-                           demos_all.seeds[a.num_demos:])
+        n = a.num_demos
+        rest = ExpertDemos(demos_all.data[n:], demos_all.lengths[n:], demos_all.returns[n:],
+                           demos_all.terminated[n:], demos_all.seeds[n:])
         eval_expert = rest.transitions()
-    print(f"demos: {demos.num_trajectories} trajectories, lengths {demos.lengths.tolist()}, "
-          f"mean return {demos.mean_return:.1f}", flush=True)
-    cache_root = Path(source).parent if Path(source).exists() else default_cache_dir()  # next to a local dataset
-    wm = get_world_model(transitions, cfg, world_model_path(source, cfg, cache_root))
-    method = "oracle" if cfg.reward_source == "true" else "mlirl"
-    workdir = Path(a.workdir or f"runs/{cfg.task}-{a.dataset_type}-{method}-d{a.num_demos}-s{a.seed}")
-    if a.no_resume and workdir.exists():
-        shutil.rmtree(workdir)
-    trainer = MLIRLTrainer(cfg, transitions, demos, wm, workdir, eval_expert=eval_expert)
-    summary = trainer.train()
-    trainer.close()
+    return demos_all.subset(a.num_demos), eval_expert
+
+
+def finish(summary: dict, workdir: Path, name: str, results_dir: str | None) -> None:
+    """Plot the curve, copy summary and plot to ``results_dir`` under the cell's name, print the scores."""
+    from torchrl_mlirl.plotting import plot_curve
+
     plot_curve(summary, workdir / "curve.png")
-    if a.results_dir:
-        name = f"{cfg.task}-{a.dataset_type}-{method}-d{a.num_demos}-s{a.seed}"
-        out = Path(a.results_dir)
+    if results_dir:
+        out = Path(results_dir)
         out.mkdir(parents=True, exist_ok=True)
         shutil.copy(workdir / "summary.json", out / f"{name}.json")
         shutil.copy(workdir / "curve.png", out / f"{name}.png")
-    print(f"{method}: final return {summary['final_return']:.1f} ({summary['percent_of_demonstrator']:.1f}% of the "
-          f"demonstrator's {summary['demonstrator_return']:.1f}); best {summary['best_return']:.1f}; "
-          f"reward Pearson {summary['reward_pearson']}", flush=True)
-    return 0
+    pct = summary["percent_of_demonstrator"]
+    print(f"{summary['method']}: final return {summary['final_return']:.1f} "
+          f"({'n/a' if pct is None else f'{pct:.1f}'}% of the demonstrator's {summary['demonstrator_return']:.1f}); "
+          f"best {summary['best_return']:.1f}; reward Pearson {summary['reward_pearson']}", flush=True)
 
 
 if __name__ == "__main__":

@@ -98,3 +98,19 @@ def test_train_mlirl_oracle_method(hopper_random, tmp_path):
     s = json.loads((tmp_path / "res" / "hopper-medium-oracle-d2-s0.json").read_text())
     assert s["method"] == "oracle" and s["uses_true_reward"] is True
     assert list((tmp_path / "hopper" / "world_models").glob("*-rew-*.pt"))
+
+
+def test_train_mlirl_bc_method(hopper_random, tmp_path):
+    import train_mlirl
+
+    from torchrl_mlirl.data import ExpertDemos
+
+    ExpertDemos.from_transitions(hopper_random[3000:], num_trajectories=2).save(tmp_path / "demos.pt")
+    args = ["--task", "hopper", "--method", "bc", "--demos", str(tmp_path / "demos.pt"), "--num-demos", "1",
+            "--workdir", str(tmp_path / "run"), "--results-dir", str(tmp_path / "res")]
+    assert train_mlirl.main([*args, "--set", "num_steps=10", "eval_every=10", "eval_episodes=1",
+                             "num_cells=[16,16]"]) == 0
+    s = json.loads((tmp_path / "res" / "hopper-medium-expert-bc-d1-s0.json").read_text())
+    assert s["method"] == "bc" and s["num_demos"] == 1 and s["gradient_steps"] == 10
+    with pytest.raises(SystemExit, match="BCConfig"):
+        train_mlirl.main([*args, "--set", "horizon=3"])
