@@ -1,0 +1,42 @@
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+from torchrl_mlirl.results import aggregate, load_summaries
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def run(task, method, seed, final, best, demos=5):
+    return {"task": task, "dataset": "medium-expert", "method": method, "num_demos": demos, "seed": seed,
+            "final_return": final, "best_return": best, "demonstrator_return": 1000.0,
+            "percent_of_demonstrator": final / 10, "d4rl_normalized": final / 11, "reward_pearson": None}
+
+
+def test_aggregate_means_over_seeds():
+    rows = aggregate([run("hopper", "mlirl", 0, 800, 900), run("hopper", "mlirl", 1, 600, 950),
+                      run("hopper", "bc", 0, 300, 400, demos=1)])
+    by = {(r["method"], r["num_demos"]): r for r in rows}
+    m = by[("mlirl", 5)]
+    assert m["num_seeds"] == 2 and m["seeds"] == [0, 1]
+    assert m["final_mean"] == pytest.approx(700) and m["final_std"] == pytest.approx(100)
+    assert m["percent_mean"] == pytest.approx(70) and m["best_percent_mean"] == pytest.approx(92.5)
+    assert by[("bc", 1)]["pearson_mean"] is None
+
+
+def test_script_writes_table_and_charts(tmp_path):
+    sys.path.insert(0, str(ROOT / "scripts"))
+    import aggregate_results
+
+    res = tmp_path / "results"
+    res.mkdir()
+    for i, r in enumerate([run("hopper", "mlirl", 0, 800, 900), run("walker2d", "bc", 0, 300, 400)]):
+        (res / f"r{i}.json").write_text(json.dumps(r))
+    (res / "quickstart.json").write_text(json.dumps({"task": "InvertedPendulum-v5"}))  # not a run summary
+    assert len(load_summaries(res)) == 2
+    assert aggregate_results.main(["--results", str(res), "--out", str(tmp_path / "RESULTS.md")]) == 0
+    md = (tmp_path / "RESULTS.md").read_text()
+    assert "| hopper | medium-expert | mlirl | 5 | 1 (0) | 800.0 ± 0.0 | 80.0 ± 0.0 |" in md
+    assert (tmp_path / "bars_hopper.png").exists() and (tmp_path / "bars_walker2d.png").exists()
