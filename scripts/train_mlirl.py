@@ -168,11 +168,25 @@ def load_demos(a):
     return demos_all.subset(a.num_demos), eval_expert
 
 
+def git_commit() -> str | None:
+    """The repository's HEAD commit (``None`` outside a git checkout)."""
+    import subprocess
+
+    try:
+        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
+                              cwd=Path(__file__).resolve().parent).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return None
+
+
 def finish(summary: dict, workdir: Path, name: str, results_dir: str | None) -> None:
     """Plot the curve, copy summary and plot to ``results_dir`` under the cell's name, print the scores."""
+    from torchrl_mlirl.checkpoint import atomic_write_json
     from torchrl_mlirl.plotting import plot_curve
 
     plot_curve(summary, workdir / "curve.png")
+    summary["git_commit"] = git_commit()
+    atomic_write_json(summary, workdir / "summary.json")
     if results_dir:
         out = Path(results_dir)
         out.mkdir(parents=True, exist_ok=True)

@@ -114,3 +114,35 @@ def test_train_mlirl_bc_method(hopper_random, tmp_path):
     assert s["method"] == "bc" and s["num_demos"] == 1 and s["gradient_steps"] == 10
     with pytest.raises(SystemExit, match="BCConfig"):
         train_mlirl.main([*args, "--set", "horizon=3"])
+
+
+def test_benchmark_grid_runs_skips_and_resumes(hopper_random, tmp_path):
+    import benchmark
+
+    from torchrl_mlirl.data import ExpertDemos
+    from torchrl_mlirl.data.build import write_dataset
+
+    write_dataset(hopper_random[:2000], tmp_path / "data" / "hopper" / "medium-expert", {"task": "hopper"})
+    ExpertDemos.from_transitions(hopper_random[3000:], num_trajectories=2).save(tmp_path / "demos.pt")
+    args = ["--tasks", "hopper", "--methods", "mlirl", "bc", "--demos", "1", "--seeds", "0", "1",
+            "--demos-file", str(tmp_path / "demos.pt"), "--dataset-root", str(tmp_path / "data"),
+            "--runs-dir", str(tmp_path / "runs"), "--results-dir", str(tmp_path / "results"),
+            "--results-md", str(tmp_path / "RESULTS.md"), "--workers", "2", "--set", *TINY,
+            "--bc-set", "num_steps=5", "eval_every=5", "eval_episodes=1", "num_cells=[16,16]"]
+    assert benchmark.main(args) == 0
+    names = sorted(p.stem for p in (tmp_path / "results").glob("*.json"))
+    assert names == ["hopper-medium-expert-bc-d1-s0", "hopper-medium-expert-bc-d1-s1",
+                     "hopper-medium-expert-mlirl-d1-s0", "hopper-medium-expert-mlirl-d1-s1"]
+    s = json.loads((tmp_path / "results" / "hopper-medium-expert-mlirl-d1-s1.json").read_text())
+    assert s["git_commit"] and s["last_k_mean"] is not None
+    md = (tmp_path / "RESULTS.md").read_text()
+    assert "| hopper | medium-expert | mlirl | 1 | 2 (0, 1) |" in md
+    # an unfinished cell (its result missing, its checkpoint there) resumes; finished cells are skipped
+    (tmp_path / "results" / "hopper-medium-expert-mlirl-d1-s1.json").unlink()
+    logs = {p.parent.name: p.stat().st_size for p in (tmp_path / "runs").glob("*/log.txt")}
+    assert benchmark.main(args) == 0
+    after = {p.parent.name: p.stat().st_size for p in (tmp_path / "runs").glob("*/log.txt")}
+    assert after["hopper-medium-expert-bc-d1-s0"] == logs["hopper-medium-expert-bc-d1-s0"]
+    assert after["hopper-medium-expert-mlirl-d1-s1"] > logs["hopper-medium-expert-mlirl-d1-s1"]
+    s2 = json.loads((tmp_path / "results" / "hopper-medium-expert-mlirl-d1-s1.json").read_text())
+    assert s2["sac_updates"] == s["sac_updates"]  # continued from its checkpoint, not started over

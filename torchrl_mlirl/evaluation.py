@@ -73,14 +73,17 @@ def evaluate_policy(
 def run_summary(task: str, dataset: str, method: str, seed: int, demos, history: list[dict], **fields) -> dict:
     """The fields every run's ``summary.json`` shares (the benchmark tables read them), from its evaluation
     ``history`` (one dict per evaluation with ``return_mean``, ``percent_of_demonstrator``, ``d4rl_normalized``);
-    ``fields`` adds or overrides method-specific ones."""
+    ``last_k_mean`` is the mean return of the last ``last_k`` (≤ 3) evaluations. ``fields`` adds or overrides
+    method-specific ones."""
     final = history[-1] if history else {}
     out = {"task": task, "dataset": dataset, "method": method, "seed": seed, "num_demos": demos.num_trajectories,
            "final_return": final.get("return_mean"),
            "best_return": max((h["return_mean"] for h in history), default=None),
            "demonstrator_return": demos.mean_return,
            "percent_of_demonstrator": final.get("percent_of_demonstrator"),
-           "d4rl_normalized": final.get("d4rl_normalized"), "reward_pearson": None}
+           "d4rl_normalized": final.get("d4rl_normalized"), "reward_pearson": None,
+           "last_k_mean": float(np.mean([h["return_mean"] for h in history[-3:]])) if history else None,
+           "last_k": min(3, len(history))}
     out.update(fields)
     out["curve"] = history
     return out

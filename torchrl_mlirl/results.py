@@ -71,6 +71,8 @@ def results_markdown(rows: list[dict], command: str) -> str:
              "demos); D4RL-normalised uses D4RL's random/expert references.", "",
              "| task | dataset | method | demos | seeds | final return | % of demonstrator (last) | "
              "% (best) | D4RL-normalised | reward Pearson |", "|---|---|---|---|---|---|---|---|---|---|"]
+    if not rows:
+        lines.append("| (no run summaries yet) | | | | | | | | | |")
     for r in rows:
         best = "–" if r["best_percent_mean"] is None else f"{r['best_percent_mean']:.1f}"
         lines.append(f"| {r['task']} | {r['dataset']} | {r['method']} | {r['num_demos']} | {r['num_seeds']} "
