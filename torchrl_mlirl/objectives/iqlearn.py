@@ -37,6 +37,8 @@ from tensordict.nn import TensorDictModule, TensorDictParams
 from tensordict.utils import NestedKey
 from torchrl.objectives import LossModule
 
+from .transitions import transition_side
+
 
 class IQLearnLoss(LossModule):
     """Offline IQ-Learn.
@@ -114,17 +116,9 @@ class IQLearnLoss(LossModule):
         return self._q(obs, a, self.qvalue_network_params) - self.alpha * logp
 
     def _side(self, td: TensorDictBase, key: NestedKey, required: bool) -> TensorDictBase | None:
-        side = td.get(key, None)
-        if side is None:
-            if required:
-                raise KeyError(f"IQLearnLoss needs an {key!r} sub-TensorDict")
-            return None
         k = self.tensor_keys
-        need = [k.observation, k.action, ("next", k.observation), ("next", k.terminated)]
-        missing = [n for n in need if n not in side.keys(include_nested=True)]
-        if missing:
-            raise KeyError(f"{key} batch lacks {missing}")
-        return side
+        needed = [k.observation, k.action, ("next", k.observation), ("next", k.terminated)]
+        return transition_side(td, key, needed, "IQLearnLoss", required)
 
     def reward(self, td: TensorDictBase) -> torch.Tensor:
         """The recovered reward ``y(s, a, s') = Q(s, a) − γ(1 − d)V(s')`` of flat transitions ``[B]``."""

@@ -40,6 +40,8 @@ from tensordict.nn import TensorDictModule, TensorDictParams
 from tensordict.utils import NestedKey
 from torchrl.objectives import LossModule
 
+from .transitions import transition_side
+
 
 class ValueDICELoss(LossModule):
     """Offline ValueDICE.
@@ -150,17 +152,8 @@ class ValueDICELoss(LossModule):
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         k = self.tensor_keys
-        sides = {}
-        for name in ("expert", "policy"):
-            side = tensordict.get(getattr(k, name), None)
-            if side is None:
-                raise KeyError(f"ValueDICELoss needs a {name!r} sub-TensorDict")
-            need = [k.observation, k.action, ("next", k.observation), ("next", k.terminated)]
-            missing = [n for n in need if n not in side.keys(include_nested=True)]
-            if missing:
-                raise KeyError(f"{name} batch lacks {missing}")
-            sides[name] = side
-        expert, policy = sides["expert"], sides["policy"]
+        needed = [k.observation, k.action, ("next", k.observation), ("next", k.terminated)]
+        expert, policy = (transition_side(tensordict, key, needed, "ValueDICELoss") for key in (k.expert, k.policy))
         j_nu = self._objective(expert, policy, self.nu_network_params, self.actor_network_params.detach())
         j_pi = self._objective(expert, policy, self.nu_network_params.detach(), self.actor_network_params)
         gp = self._grad_penalty(expert, policy) if self.gp_coef > 0 else torch.zeros(())
