@@ -159,13 +159,8 @@ def load_demos(a):
         raise SystemExit("give --experts (expert actors to roll out) or --demos (a saved ExpertDemos file)")
     if demos_all.num_trajectories < a.num_demos:
         raise SystemExit(f"{a.demos} holds {demos_all.num_trajectories} trajectories, {a.num_demos} asked")
-    eval_expert = None
-    if demos_all.num_trajectories > a.num_demos:
-        n = a.num_demos
-        rest = ExpertDemos(demos_all.data[n:], demos_all.lengths[n:], demos_all.returns[n:],
-                           demos_all.terminated[n:], demos_all.seeds[n:])
-        eval_expert = rest.transitions()
-    return demos_all.subset(a.num_demos), eval_expert
+    demos, rest = demos_all.split(a.num_demos)
+    return demos, None if rest is None else rest.transitions()
 
 
 def git_commit() -> str | None:

@@ -89,9 +89,7 @@ def run_quickstart(workdir: str | Path = "runs/quickstart", seed: int = 0, overr
     data = validate_transitions(concat_datasets(parts), task=TASK)
     print(f"[3/5] {5} demonstrations of the controller (+2 held out for the reward metric)", flush=True)
     demos_all = ExpertDemos.from_policy(TASK, _controller(K, 0.0, rng), 7, seed=seed)
-    demos = demos_all.subset(5)
-    held_out = ExpertDemos(demos_all.data[5:], demos_all.lengths[5:], demos_all.returns[5:],
-                           demos_all.terminated[5:], demos_all.seeds[5:])
+    demos, held_out = demos_all.split(5)
     cfg = load_config(TASK, "quickstart", overrides={"seed": seed, **(overrides or {})})
     print(f"[4/5] world model: {cfg.num_members} members on {data.shape[0]} transitions", flush=True)
     wm_path = workdir / "world_model.pt"

@@ -26,6 +26,7 @@ Example (tiny budgets):
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import tempfile
@@ -44,6 +45,7 @@ from tqdm.auto import tqdm
 from ..checkpoint import atomic_save, atomic_write_json
 from ..tasks import get_task, make_gym
 from ..trainers.sac import OnlineSACConfig, OnlineSACTrainer
+from .datasets import episode_ids
 from .experts import load_expert
 
 DATASET_TYPES = ("random", "expert", "medium-replay", "medium", "medium-expert")
@@ -254,7 +256,7 @@ def build_task(
     root.mkdir(parents=True, exist_ok=True)
     manifest_path = root / "manifest.json"
     manifest = _read_json(manifest_path) or {"task": spec.name, "env_id": spec.env_id, "datasets": {}, "stages": {}}
-    manifest.update(seed=cfg.seed, versions=_versions(), config=_jsonable(asdict(cfg)), expert_path=str(expert_path))
+    manifest.update(seed=cfg.seed, versions=_versions(), config=asdict(cfg), expert_path=str(expert_path))
     unknown = set(cfg.stages) - set(DATASET_TYPES)
     if unknown:
         raise ValueError(f"unknown dataset types {sorted(unknown)}; known: {DATASET_TYPES}")
@@ -317,7 +319,7 @@ def build_task(
                                          "session_wall_clock_s": time.perf_counter() - t0}
             if not dataset_exists(root / "medium-replay"):
                 td = trainer.transitions()
-                td["episode"] = _episode_ids(td["next", "done"])
+                td["episode"] = episode_ids(td["next", "done"])
                 eps = _episodes_from(td)
                 info = {"task": spec.name, "dataset": "medium-replay", "size": td.shape[0],
                         "policy": "SAC replay buffer", **episode_stats(eps)}
@@ -346,8 +348,6 @@ def build_task(
 
 def datasets_table(manifest_dir: str | os.PathLike) -> str:
     """A Markdown table of every ``<task>.json`` manifest in ``manifest_dir`` (sizes, returns, stage times)."""
-    import json
-
     rows = ["| task | dataset | transitions | episodes | return mean ± std [min, max] | build wall-clock (s) |",
             "|---|---|---|---|---|---|"]
     notes = []
@@ -373,12 +373,6 @@ def datasets_table(manifest_dir: str | os.PathLike) -> str:
     return "\n".join(rows + [""] + notes) + "\n"
 
 
-def _episode_ids(done: torch.Tensor) -> torch.Tensor:
-    """Episode id of each row of a contiguous stream whose episodes end at ``done`` rows."""
-    d = done.reshape(-1).long()
-    return torch.cat([torch.zeros(1, dtype=torch.long), d.cumsum(0)[:-1]])
-
-
 def _episodes_from(td: TensorDict, max_episode_steps: int = 1000) -> list[dict]:
     """Per-episode records of a dataset; an episode is complete if it terminated or hit the time limit."""
     ep = td["episode"]
@@ -395,14 +389,4 @@ def _episodes_from(td: TensorDict, max_episode_steps: int = 1000) -> list[dict]:
 
 
 def _read_json(path: Path) -> dict | None:
-    import json
-
     return json.loads(path.read_text()) if path.exists() else None
-
-
-def _jsonable(x):
-    if isinstance(x, dict):
-        return {k: _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    return x

@@ -90,6 +90,12 @@ def load_transitions(
     return validate_transitions(canonicalize(td), task=task)
 
 
+def episode_ids(done: torch.Tensor) -> torch.Tensor:
+    """Episode id of each row of a contiguous stream whose episodes end at ``done`` rows: ``[N]`` int64."""
+    d = done.reshape(-1).long()
+    return torch.cat([torch.zeros(1, dtype=torch.long, device=d.device), d.cumsum(0)[:-1]]) if d.numel() else d
+
+
 # ------------------------------------------------------------------------------------------------ sources
 def _load_local(path: Path) -> TensorDict:
     if not path.exists():
@@ -179,8 +185,7 @@ def load_d4rl_hdf5(path: str | os.PathLike) -> TensorDict:
         nxt = torch.cat([obs[1:], obs[-1:]])
         keep = ~done.squeeze(-1)
         keep[-1] = False
-    episode = torch.cat([torch.zeros(1, dtype=torch.long), done.squeeze(-1).long().cumsum(0)[:-1]])
-    td = TensorDict({OBS: obs, ACT: act, "episode": episode,
+    td = TensorDict({OBS: obs, ACT: act, "episode": episode_ids(done),
                      "next": {"observation": nxt, "reward": rew, "terminated": term, "truncated": trunc, "done": done}},
                     batch_size=[n])
     return td[keep]
@@ -218,8 +223,7 @@ def canonicalize(td: TensorDictBase) -> TensorDict:
     if "episode" in keys:
         out.set("episode", td.get("episode").long().reshape(n))
     else:
-        d = out.get(DONE).reshape(-1).long()
-        out.set("episode", torch.cat([torch.zeros(1, dtype=torch.long), d.cumsum(0)[:-1]]) if n else d)
+        out.set("episode", episode_ids(out.get(DONE)))
     return out
 
 

@@ -87,6 +87,15 @@ class ExpertDemos:
         return ExpertDemos(self.data[:num, :T].clone(), self.lengths[:num], self.returns[:num],
                            self.terminated[:num], self.seeds[:num])
 
+    def split(self, num: int) -> tuple["ExpertDemos", "ExpertDemos | None"]:
+        """The first ``num`` trajectories, and the rest (held out, e.g. for the reward metric) or ``None``."""
+        head = self.subset(num)
+        if num == self.num_trajectories:
+            return head, None
+        rest = ExpertDemos(self.data[num:], self.lengths[num:], self.returns[num:], self.terminated[num:],
+                           self.seeds[num:])
+        return head, rest
+
     # --------------------------------------------------------------------------------------------- building
     @classmethod
     def from_episodes(cls, episodes: list[TensorDict], seeds: list[int] | None = None) -> ExpertDemos:
@@ -118,7 +127,7 @@ class ExpertDemos:
         """
         if "episode" not in td.keys():
             raise ValueError("transitions need an 'episode' key to be split into demos")
-        ids, counts = torch.unique_consecutive(td["episode"], return_counts=True)
+        _, counts = torch.unique_consecutive(td["episode"], return_counts=True)
         episodes, start = [], 0
         for c in counts.tolist():
             e = td[start : start + c]
