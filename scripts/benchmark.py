@@ -5,12 +5,24 @@ Each cell runs ``scripts/train_mlirl.py`` in its own process (``--threads 1``), 
 cell resumes from its checkpoint there), and writes ``<results-dir>/<cell>.json`` when it finishes; a rerun skips
 finished cells. At the end ``RESULTS.md`` and the bar charts are regenerated from the JSON files.
 
-    python scripts/benchmark.py --tasks hopper halfcheetah walker2d --datasets medium-expert \\
+    python scripts/benchmark.py --tasks hopper halfcheetah walker2d --datasets medium-expert \
         --methods mlirl bc oracle --demos 5 --seeds 0 1 --experts ../shared/experts --workers 2
 
-Budgets: ``--set`` (ML-IRL/oracle ``MLIRLConfig`` fields) and ``--bc-set`` (``BCConfig`` fields) fix each method's
-gradient steps; the defaults are the per-cell config files and ``BCConfig``.
-Only the local-process backend exists so far (one run per worker; ``--workers`` defaults to the core count).
+Methods: ``mlirl``, ``oracle`` (true reward: an upper reference), ``bc`` (demos only), ``iqlearn``, ``valuedice``
+(demos + dataset) and ``transfer`` (the model-based SAC on the frozen r_θ of the ``mlirl`` cell of dataset
+``--transfer-from`` with the same task, demos and seed; transfer cells run after all others).
+
+Budgets are gradient steps: ``--budget-steps N`` gives every method N (SAC updates for mlirl/oracle/transfer,
+i.e. N / ``sac_updates_per_iter`` iterations; actor steps for bc/iqlearn/valuedice). Per method, ``--set``
+(``MLIRLConfig`` fields), ``--bc-set`` (``BCConfig``) and ``--il-set`` (``OfflineILConfig``) override; without
+them the per-cell config files and the dataclass defaults apply.
+
+Backends: ``local`` (default; ``--workers`` processes at a time, default the core count) or ``ray``: each cell is a
+Ray task (``num_cpus=1``) on the cluster at ``--address`` (default: a local Ray instance), e.g.
+``--backend ray --address auto`` on a cluster's head node. Ray workers run the same command, so they need this
+repository at the same path (installed there) and the datasets, runs and results folders on a shared filesystem;
+a cell's summary is also returned to the driver, which writes it if the worker's copy is not visible. Ray is an
+optional extra: ``pip install -e ".[ray]"``.
 """
 
 from __future__ import annotations
@@ -24,6 +36,7 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+METHODS = ("mlirl", "oracle", "bc", "iqlearn", "valuedice", "transfer")
 
 
 def cell_name(task, dataset, method, demos, seed) -> str:
@@ -34,55 +47,133 @@ def cell_command(a, task, dataset, method, demos, seed) -> list[str]:
     name = cell_name(task, dataset, method, demos, seed)
     cmd = [sys.executable, str(ROOT / "scripts" / "train_mlirl.py"), "--task", task, "--dataset-type", dataset,
            "--method", method, "--num-demos", str(demos), "--seed", str(seed), "--threads", "1",
-           "--workdir", str(Path(a.runs_dir) / name), "--results-dir", a.results_dir]
+           "--workdir", str(Path(a.runs_dir).resolve() / name), "--results-dir", str(Path(a.results_dir).resolve())]
     if a.experts:
         cmd += ["--experts", a.experts]
     if a.demos_file:
         cmd += ["--demos", a.demos_file]
     if a.dataset_root and method != "bc":
-        cmd += ["--dataset", str(Path(a.dataset_root) / task / dataset)]
-    extra = a.bc_set if method == "bc" else a.set
+        cmd += ["--dataset", str(Path(a.dataset_root).resolve() / task / dataset)]
+    if method == "transfer":
+        source = cell_name(task, a.transfer_from, "mlirl", demos, seed)
+        cmd += ["--reward-from", str(Path(a.runs_dir).resolve() / source)]
+    extra = list({"bc": a.bc_set, "iqlearn": a.il_set, "valuedice": a.il_set}.get(method, a.set))
+    if a.budget_steps:
+        extra = [*budget_overrides(method, a.budget_steps, a.set), *extra]
     if extra:
         cmd += ["--set", *extra]
     return cmd
 
 
-def run_cell(a, cell) -> tuple[str, int]:
-    name = cell_name(*cell)
-    if (Path(a.results_dir) / f"{name}.json").exists():
-        return name, 0  # finished earlier
-    log = Path(a.runs_dir) / name / "log.txt"
-    log.parent.mkdir(parents=True, exist_ok=True)
+def budget_overrides(method: str, steps: int, mlirl_set: list[str]) -> list[str]:
+    """The same number of gradient steps for every method: policy (SAC) updates for the model-based ones
+    (iterations × ``sac_updates_per_iter``), actor steps for BC, IQ-Learn and ValueDICE."""
+    if method in ("bc", "iqlearn", "valuedice"):
+        return [f"num_steps={steps}"]
+    per_iter = next((int(kv.split("=", 1)[1]) for kv in mlirl_set if kv.startswith("sac_updates_per_iter=")), 1000)
+    if steps % per_iter:
+        raise SystemExit(f"--budget-steps {steps} is not a multiple of sac_updates_per_iter={per_iter}")
+    return [f"num_iters={steps // per_iter}"]
+
+
+def _die_with_parent() -> None:
+    """A cell stops when the process that started it dies (harness or Ray worker killed); it resumes next time."""
+    try:
+        import ctypes
+        import signal
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass  # not Linux: the cell runs to its end
+
+
+def execute(cmd: list[str], log: str, result: str) -> tuple[int, str | None]:
+    """Run one cell's command, appending to its log; return the exit code and the result file's text."""
+    Path(log).parent.mkdir(parents=True, exist_ok=True)
     with open(log, "a") as f:
-        rc = subprocess.run(cell_command(a, *cell), stdout=f, stderr=subprocess.STDOUT, cwd=ROOT,
+        rc = subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT, cwd=ROOT, preexec_fn=_die_with_parent,
                             env={**os.environ, "OMP_NUM_THREADS": "1"}).returncode
-    return name, rc
+    return rc, Path(result).read_text() if rc == 0 and Path(result).exists() else None
+
+
+def cell_files(a, cell) -> tuple[str, Path, Path]:
+    name = cell_name(*cell)
+    return name, Path(a.runs_dir).resolve() / name / "log.txt", Path(a.results_dir).resolve() / f"{name}.json"
+
+
+def run_local(a, cells) -> list[tuple[str, int]]:
+    def one(cell):
+        name, log, result = cell_files(a, cell)
+        return name, execute(cell_command(a, *cell), str(log), str(result))[0]
+
+    with ThreadPoolExecutor(max_workers=a.workers) as pool:
+        return list(pool.map(one, cells))
+
+
+def run_ray(a, cells) -> list[tuple[str, int]]:
+    try:
+        import ray
+    except ImportError:
+        raise SystemExit('--backend ray needs Ray: pip install -e ".[ray]"') from None
+    # workers import this script's module (the task function lives here): same path on every node
+    path = os.pathsep.join(x for x in (str(ROOT / "scripts"), os.environ.get("PYTHONPATH")) if x)
+    ray.init(address=a.address, ignore_reinit_error=True, include_dashboard=False, log_to_driver=False,
+             runtime_env={"env_vars": {"PYTHONPATH": path}})
+    task = ray.remote(num_cpus=1, max_retries=0)(execute)
+    pending = {}
+    for cell in cells:
+        name, log, result = cell_files(a, cell)
+        pending[task.remote(cell_command(a, *cell), str(log), str(result))] = (name, result)
+    out = []
+    while pending:
+        done, _ = ray.wait(list(pending), num_returns=1)
+        name, result = pending.pop(done[0])
+        rc, text = ray.get(done[0])
+        if text is not None and not result.exists():  # the worker's disk is not shared with the driver
+            result.parent.mkdir(parents=True, exist_ok=True)
+            result.write_text(text)
+        out.append((name, rc))
+    return out
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--tasks", nargs="+", default=["hopper", "halfcheetah", "walker2d"])
     p.add_argument("--datasets", nargs="+", default=["medium-expert"])
-    p.add_argument("--methods", nargs="+", default=["mlirl", "bc", "oracle"], choices=["mlirl", "bc", "oracle"])
+    p.add_argument("--methods", nargs="+", default=["mlirl", "bc", "oracle"], choices=list(METHODS))
+    p.add_argument("--transfer-from", default="medium-expert",
+                   help="dataset type of the ML-IRL cell whose reward a transfer cell uses")
     p.add_argument("--demos", nargs="+", type=int, default=[5])
     p.add_argument("--seeds", nargs="+", type=int, default=[0])
     p.add_argument("--experts", default=None, help="expert actors (demos are rolled out per seed)")
     p.add_argument("--demos-file", default=None, help="a saved ExpertDemos file instead of --experts")
     p.add_argument("--dataset-root", default=None, help="dataset cache root (default: the builder's)")
-    p.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    p.add_argument("--backend", default="local", choices=["local", "ray"])
+    p.add_argument("--address", default=None, help="Ray cluster address (ray backend; default: a local instance)")
+    p.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="parallel cells (local backend)")
     p.add_argument("--runs-dir", default="runs/benchmark")
     p.add_argument("--results-dir", default="benchmarks/results")
     p.add_argument("--results-md", default="benchmarks/RESULTS.md")
-    p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="MLIRLConfig overrides (mlirl, oracle)")
+    p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="MLIRLConfig overrides (mlirl, oracle, transfer)")
     p.add_argument("--bc-set", nargs="*", default=[], metavar="KEY=VALUE", help="BCConfig overrides (bc)")
+    p.add_argument("--il-set", nargs="*", default=[], metavar="KEY=VALUE",
+                   help="OfflineILConfig overrides (iqlearn, valuedice)")
+    p.add_argument("--budget-steps", type=int, default=None,
+                   help="gradient steps of every method (SAC updates for mlirl/oracle/transfer, actor steps for the "
+                        "others); the --set lists may still override")
     a = p.parse_args(argv)
     if not (a.experts or a.demos_file):
         p.error("give --experts or --demos-file")
     cells = list(itertools.product(a.tasks, a.datasets, a.methods, a.demos, a.seeds))
-    print(f"{len(cells)} cells, {a.workers} at a time", flush=True)
+    todo = [c for c in cells if not cell_files(a, c)[2].exists()]  # finished cells are skipped
+    # transfer cells need their source ML-IRL run's reward: a second wave, after everything else
+    waves = [[c for c in todo if c[2] != "transfer"], [c for c in todo if c[2] == "transfer"]]
+    print(f"{len(cells)} cells, {len(cells) - len(todo)} finished earlier, backend {a.backend}", flush=True)
     failed = []
-    with ThreadPoolExecutor(max_workers=a.workers) as pool:
-        for name, rc in pool.map(lambda c: run_cell(a, c), cells):
+    for wave in waves:
+        if not wave:
+            continue
+        for name, rc in (run_ray if a.backend == "ray" else run_local)(a, wave):
             log = Path(a.runs_dir) / name / "log.txt"
             print(f"{name}: " + ("ok" if rc == 0 else f"exit {rc} (see {log})"), flush=True)
             if rc:

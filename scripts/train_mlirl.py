@@ -84,9 +84,13 @@ def main(argv=None) -> int:
     p.add_argument("--experts", default=None, help="folder with <task>_*.npz expert actors")
     p.add_argument("--num-demos", type=int, default=5)
     p.add_argument("--heldout-demos", type=int, default=2, help="extra expert episodes for the reward metric")
-    p.add_argument("--method", default="mlirl", choices=["mlirl", "oracle", "bc"],
+    p.add_argument("--method", default="mlirl", choices=["mlirl", "oracle", "bc", "iqlearn", "valuedice", "transfer"],
                    help="oracle: the same model-based SAC on the TRUE reward (an upper reference, not IRL); "
-                        "bc: behaviour cloning on the demos (--set takes BCConfig fields)")
+                        "bc: behaviour cloning on the demos (--set takes BCConfig fields); iqlearn, valuedice: the "
+                        "offline imitation baselines (--set takes OfflineILConfig fields); transfer: the same "
+                        "model-based SAC on a frozen r_θ from --reward-from (reward transfer)")
+    p.add_argument("--reward-from", default=None,
+                   help="for --method transfer: an ML-IRL run folder (or its checkpoint.pt) whose r_θ labels the data")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--config", default=None, help="a JSON config file instead of the cell's")
     p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="override MLIRLConfig fields")
@@ -115,8 +119,8 @@ def main(argv=None) -> int:
         return 0
 
     from torchrl_mlirl.config import load_config
-    from torchrl_mlirl.data import default_cache_dir, load_transitions
-    from torchrl_mlirl.trainers import BCConfig, BCTrainer, MLIRLTrainer
+    from torchrl_mlirl.data import default_cache_dir
+    from torchrl_mlirl.trainers import BCConfig, BCTrainer, MLIRLTrainer, OfflineILConfig, OfflineILTrainer
 
     demos, eval_expert = load_demos(a)
     print(f"demos: {demos.num_trajectories} trajectories, lengths {demos.lengths.tolist()}, "
@@ -131,13 +135,20 @@ def main(argv=None) -> int:
         except TypeError as e:
             raise SystemExit(f"--set for bc takes BCConfig fields: {e}") from None
         summary = BCTrainer(bc_cfg, demos, workdir).train()
+    elif a.method in ("iqlearn", "valuedice"):  # demos + the reward-free dataset, no world model
+        try:
+            il_cfg = OfflineILConfig(task=a.task, dataset=a.dataset_type, method=a.method, seed=a.seed, **overrides)
+        except TypeError as e:
+            raise SystemExit(f"--set for {a.method} takes OfflineILConfig fields: {e}") from None
+        transitions = load_dataset(a, a.task)[1]
+        summary = OfflineILTrainer(il_cfg, transitions, demos, workdir).train()
     else:
         if a.method == "oracle":
             overrides = {"reward_source": "true", **overrides}
+        if a.method == "transfer":
+            overrides = {**transfer_overrides(a.reward_from), **overrides}
         cfg = load_config(a.task, a.dataset_type, overrides={"seed": a.seed, **overrides}, path=a.config)
-        source = a.dataset or str(default_cache_dir() / cfg.task / a.dataset_type)
-        transitions = load_transitions(source, task=cfg.task, root=a.dataset_root)
-        print(f"dataset {source}: {transitions.shape[0]} transitions", flush=True)
+        source, transitions = load_dataset(a, cfg.task)
         cache_root = Path(source).parent if Path(source).exists() else default_cache_dir()  # next to local data
         wm = get_world_model(transitions, cfg, world_model_path(source, cfg, cache_root))
         trainer = MLIRLTrainer(cfg, transitions, demos, wm, workdir, eval_expert=eval_expert)
@@ -145,6 +156,34 @@ def main(argv=None) -> int:
         trainer.close()
     finish(summary, workdir, name, a.results_dir)
     return 0
+
+
+def load_dataset(a, task: str):
+    """``(source, transitions)`` from ``--dataset`` or the builder's cache."""
+    from torchrl_mlirl.data import default_cache_dir, load_transitions
+
+    source = a.dataset or str(default_cache_dir() / task / a.dataset_type)
+    transitions = load_transitions(source, task=task, root=a.dataset_root)
+    print(f"dataset {source}: {transitions.shape[0]} transitions", flush=True)
+    return source, transitions
+
+
+def transfer_overrides(reward_from: str | None) -> dict:
+    """The frozen-reward settings of a transfer run: the source run's reward checkpoint and architecture."""
+    from torchrl_mlirl.checkpoint import safe_load
+
+    if not reward_from:
+        raise SystemExit("--method transfer needs --reward-from (an ML-IRL run folder or its checkpoint.pt)")
+    path = Path(reward_from)
+    path = path / "checkpoint.pt" if path.is_dir() else path
+    if not path.exists():
+        raise SystemExit(f"--reward-from: {path} does not exist")
+    src = safe_load(path).get("config", {})
+    if src.get("reward_source", "learned") != "learned":
+        raise SystemExit(f"--reward-from: {path} is not an ML-IRL run (reward_source={src.get('reward_source')!r})")
+    keys = ("reward_hidden", "reward_clamp", "reward_output")
+    return {"reward_source": "fixed", "reward_path": str(path), **{k: src[k] for k in keys if k in src},
+            "extra": {"reward_from": str(path), "reward_from_dataset": src.get("dataset")}}
 
 
 def load_demos(a):

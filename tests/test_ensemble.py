@@ -139,3 +139,23 @@ def test_predict_gives_member_next_state_mean_and_variance(fitted):
     dmean, logvar = model(obs, act)
     assert mean.shape == var.shape == (4, 9, 11)
     assert torch.allclose(mean, obs + dmean) and torch.allclose(var, logvar.exp())
+
+
+def test_chosen_member_only_step_matches_the_full_ensemble(fitted):
+    model, _ = fitted
+    obs, act = torch.randn(300, 11) * 0.1 + 1.0, torch.rand(300, 3) * 2 - 1
+    member = model.elites[torch.randint(model.num_elites, (300,))]
+    mean, logvar = model.forward_members(obs, act, member)
+    full_mean, full_logvar = model(obs, act)
+    rows = torch.arange(300)
+    assert torch.allclose(mean, full_mean[member, rows], atol=1e-5)
+    assert torch.allclose(logvar, full_logvar[member, rows], atol=1e-5)
+    g1, g2 = torch.Generator().manual_seed(3), torch.Generator().manual_seed(3)
+    fast = model.sample_step(obs, act, generator=g1, all_members=False)
+    assert set(fast) == {"next_observation", "member"} and torch.isin(fast["member"], model.elites).all()
+    # the same conditional distribution: s' − (s + μ_member) is N(0, σ²_member) in both paths
+    full = model.sample_step(obs, act, generator=g2)
+    for out in (fast, full):
+        m = out["member"]
+        z = (out["next_observation"] - obs - full_mean[m, rows, :11]) / (0.5 * full_logvar[m, rows, :11]).exp()
+        assert abs(z.mean()) < 0.1 and abs(z.std() - 1) < 0.1

@@ -73,12 +73,18 @@ def test_throughput_script_writes_json_and_table(tmp_path):
     sys.path.insert(0, str(ROOT / "benchmarks"))
     import throughput
 
-    assert throughput.main(["--threads", "1", "--repeats", "1", "--steps", "1", "--out", str(tmp_path / "tp")]) == 0
+    assert throughput.main(["--threads", "1", "--repeats", "1", "--steps", "1", "--trainer-updates", "3",
+                            "--rollout-starts", "64", "--reward-horizon", "20", "--memory-dataset", "1000",
+                            "--memory-rollout-batch", "100",
+                            "--out", str(tmp_path / "tp")]) == 0
     res = json.loads((tmp_path / "tp.json").read_text())
     assert {r["task"] for r in res["sac"]} == {"hopper", "halfcheetah"}
     assert all(r["ours"]["updates_per_s"] > 0 and r["limit_updates_per_s"] > 0 for r in res["sac"])
     assert "| hopper |" in (tmp_path / "tp.md").read_text() and "| 7 × 256 |" in (tmp_path / "tp.md").read_text()
     assert all(r["ours"]["samples_per_s"] > 0 for r in res["ensemble"])
+    assert res["rollouts"][0]["collector"]["transitions_per_s"] > 0 and res["trainer"]["trainer_updates_per_s"] > 0
+    hopper = next(r for r in res["memory"] if r["task"] == "hopper")
+    assert hopper["model_capacity"] == 100 * 43 * 5 and hopper["bytes_per_transition"] == 110
     # the analytic FLOP count of one update (method.md §9: about 1.2 GFLOP at batch 256)
     assert 1.0e9 < throughput.sac_update_flops(17, 6) < 1.4e9
 
@@ -146,3 +152,105 @@ def test_benchmark_grid_runs_skips_and_resumes(hopper_random, tmp_path):
     assert after["hopper-medium-expert-mlirl-d1-s1"] > logs["hopper-medium-expert-mlirl-d1-s1"]
     s2 = json.loads((tmp_path / "results" / "hopper-medium-expert-mlirl-d1-s1.json").read_text())
     assert s2["sac_updates"] == s["sac_updates"]  # continued from its checkpoint, not started over
+
+
+def grid_args(tmp_path, hopper_random, methods, backend, extra_set=()):
+    from torchrl_mlirl.data import ExpertDemos
+    from torchrl_mlirl.data.build import write_dataset
+
+    for ds in ("medium-expert", "medium"):
+        if not (tmp_path / "data" / "hopper" / ds).exists():
+            write_dataset(hopper_random[:2000], tmp_path / "data" / "hopper" / ds, {"task": "hopper"})
+    if not (tmp_path / "demos.pt").exists():
+        ExpertDemos.from_transitions(hopper_random[3000:], num_trajectories=2).save(tmp_path / "demos.pt")
+    return ["--tasks", "hopper", "--datasets", "medium-expert", "--methods", *methods, "--demos", "1",
+            "--seeds", "0", "--demos-file", str(tmp_path / "demos.pt"), "--dataset-root", str(tmp_path / "data"),
+            "--runs-dir", str(tmp_path / "runs"), "--results-dir", str(tmp_path / "results"),
+            "--results-md", str(tmp_path / "RESULTS.md"), "--backend", backend, "--set", *TINY, *extra_set,
+            "--il-set", "num_steps=6", "eval_every=3", "eval_episodes=1", "num_cells=[16,16]", "batch_size=32"]
+
+
+def test_benchmark_ray_backend_baselines_and_transfer(hopper_random, tmp_path):
+    pytest.importorskip("ray")
+    import benchmark
+
+    args = grid_args(tmp_path, hopper_random, ["mlirl", "iqlearn", "valuedice", "transfer"], "ray")
+    assert benchmark.main(args) == 0
+    res = {p.stem: json.loads(p.read_text()) for p in (tmp_path / "results").glob("*.json")}
+    assert sorted(res) == [f"hopper-medium-expert-{m}-d1-s0" for m in ("iqlearn", "mlirl", "transfer", "valuedice")]
+    tr = res["hopper-medium-expert-transfer-d1-s0"]
+    assert tr["method"] == "transfer" and tr["reward_steps"] == 0
+    assert tr["config"]["reward_path"].endswith("hopper-medium-expert-mlirl-d1-s0/checkpoint.pt")
+    assert res["hopper-medium-expert-iqlearn-d1-s0"]["gradient_steps"] == 6
+    md = (tmp_path / "RESULTS.md").read_text()
+    assert "| hopper | medium-expert | valuedice | 1 | 1 (0) |" in md and "| transfer |" in md
+
+
+def test_transfer_uses_the_source_reward_frozen(hopper_random, tmp_path):
+    import train_mlirl
+
+    from torchrl_mlirl.checkpoint import safe_load
+
+    grid_args(tmp_path, hopper_random, [], "local")
+    common = ["--task", "hopper", "--demos", str(tmp_path / "demos.pt"), "--num-demos", "1", "--set", *TINY]
+    data = lambda ds: ["--dataset-type", ds, "--dataset", str(tmp_path / "data" / "hopper" / ds)]
+    assert train_mlirl.main([*common, *data("medium-expert"), "--workdir", str(tmp_path / "src")]) == 0
+    with pytest.raises(SystemExit, match="needs --reward-from"):
+        train_mlirl.main([*common, *data("medium"), "--method", "transfer", "--workdir", str(tmp_path / "x")])
+    assert train_mlirl.main([*common, *data("medium"), "--method", "transfer", "--reward-from",
+                             str(tmp_path / "src"), "--workdir", str(tmp_path / "dst")]) == 0
+    src, dst = safe_load(tmp_path / "src" / "checkpoint.pt"), safe_load(tmp_path / "dst" / "checkpoint.pt")
+    for k, v in src["reward"].items():
+        assert torch_equal(v, dst["reward"][k])  # r_θ was not trained further
+    assert dst["state"]["sac_updates"] == src["state"]["sac_updates"] > 0
+
+
+def torch_equal(a, b) -> bool:
+    import torch
+
+    return torch.equal(a, b)
+
+
+@pytest.mark.parametrize("backend", ["local", "ray"])
+def test_benchmark_killed_mid_cell_resumes(backend, hopper_random, tmp_path):
+    if backend == "ray":
+        pytest.importorskip("ray")
+    import signal
+    import time
+
+    args = grid_args(tmp_path, hopper_random, ["mlirl"], backend,
+                     extra_set=["num_iters=40", "checkpoint_every=1", "eval_every=100"])
+    cmd = [sys.executable, str(ROOT / "scripts" / "benchmark.py"), *args]
+    proc = subprocess.Popen(cmd, cwd=ROOT, start_new_session=True, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    ckpt = tmp_path / "runs" / "hopper-medium-expert-mlirl-d1-s0" / "checkpoint.pt"
+    deadline = time.time() + 240
+    while not ckpt.exists() and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.5)
+    assert ckpt.exists(), "the cell never wrote a checkpoint"
+    os.killpg(proc.pid, signal.SIGKILL)  # the harness and everything in its session
+    proc.wait()
+    time.sleep(3)  # the cell got SIGTERM from its parent's death
+    from torchrl_mlirl.checkpoint import safe_load
+
+    killed_at = safe_load(ckpt)["state"]["iteration"]
+    assert 0 < killed_at < 40
+    assert not (tmp_path / "results" / "hopper-medium-expert-mlirl-d1-s0.json").exists()
+    import benchmark
+
+    assert benchmark.main(args) == 0
+    s = json.loads((tmp_path / "results" / "hopper-medium-expert-mlirl-d1-s0.json").read_text())
+    assert s["iterations"] == 40 and s["sac_updates"] == 40 * 4  # continued, not restarted or doubled
+    log = (tmp_path / "runs" / "hopper-medium-expert-mlirl-d1-s0" / "log.txt").read_text()
+    assert f"resuming from {ckpt}: iteration {killed_at}" in log
+
+
+def test_budget_gives_every_method_the_same_gradient_steps():
+    import benchmark
+
+    assert benchmark.budget_overrides("bc", 20_000, []) == ["num_steps=20000"]
+    assert benchmark.budget_overrides("valuedice", 20_000, []) == ["num_steps=20000"]
+    assert benchmark.budget_overrides("mlirl", 20_000, []) == ["num_iters=20"]
+    assert benchmark.budget_overrides("oracle", 20_000, ["sac_updates_per_iter=500"]) == ["num_iters=40"]
+    with pytest.raises(SystemExit, match="not a multiple"):
+        benchmark.budget_overrides("transfer", 1_500, [])

@@ -90,8 +90,12 @@ def test_true_dataset_reward_never_reaches_sac(parts, tmp_path):
     poisoned.close()
     for a, b in zip(params(clean), params(poisoned)):
         assert torch.equal(a, b)
-    batch = poisoned.real_buffer.sample(32)
-    assert (batch["next", "reward"].abs() < 1e5).all()  # relabelled with r_θ, not the stored reward
+    assert (poisoned.real_buffer.sample(32)["next", "reward"] == 0).all()  # the dataset's reward is never stored
+    batch = poisoned.sample_batch()  # SAC's minibatch: relabelled with the current r_θ − λ·U
+    with torch.no_grad():
+        r = poisoned.reward(batch.select("observation", "action").copy())["learned_reward"]
+    assert torch.allclose(batch["next", "reward"], r - batch["next", "penalty"], atol=1e-6)
+    assert (batch["next", "reward"].abs() < 1e5).all()
 
 
 def test_reward_phase_from_buffer_and_trajectory_estimator(parts, tmp_path):

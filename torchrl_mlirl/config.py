@@ -78,7 +78,12 @@ class MLIRLConfig:
     reward_source: str = "learned"
     """``"learned"``: ML-IRL (r_θ, learned from the demos). ``"true"``: the oracle baseline, model-based SAC on
     the TRUE reward (MOPO): the world model's reward head on model transitions, the dataset's reward on real
-    ones, no reward phase. It needs a world model fitted with ``predict_reward=True``."""
+    ones, no reward phase. It needs a world model fitted with ``predict_reward=True``. ``"fixed"``: reward
+    transfer (the paper's Fig. 4): the same model-based SAC on a frozen r_θ read from ``reward_path`` (model and
+    dataset transitions both labelled with it), no reward phase."""
+    reward_path: str | None = None
+    """For ``reward_source="fixed"``: an ML-IRL run's ``checkpoint.pt`` (its ``reward`` entry) or a saved
+    ``state_dict`` of the reward net (its architecture must match ``reward_hidden``/``reward_output``)."""
     # ------------------------------------------------------------------ reward phase
     reward_every: int = 1
     """Take reward steps every this many iterations."""

@@ -69,11 +69,17 @@ class ExpertDemos:
         return self.data.select("observation", "action", "mask")
 
     def transitions(self, max_steps: int | None = None) -> TensorDict:
-        """All valid ``(s, a)`` pairs (optionally only the first ``max_steps`` of each trajectory), flat ``[M]``."""
+        """All valid transitions (optionally only the first ``max_steps`` of each trajectory), flat ``[M]``, with
+        ``("next", "terminated")`` true on the last step of each trajectory that ended by termination."""
         mask = self.data["mask"]
         if max_steps is not None:
             mask = mask & (torch.arange(mask.shape[1]) < max_steps)
-        return self.data[mask].exclude("mask")
+        term = torch.zeros(*self.data.shape, 1, dtype=torch.bool)
+        rows = torch.nonzero(self.terminated).squeeze(-1)
+        term[rows, self.lengths[rows] - 1] = True
+        data = self.data.clone()
+        data["next", "terminated"] = term
+        return data[mask].exclude("mask")
 
     def initial_states(self) -> torch.Tensor:
         """``[N, d]`` first observation of each trajectory (start states of the reward step's model rollouts)."""

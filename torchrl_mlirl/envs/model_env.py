@@ -138,7 +138,8 @@ class EnsembleModelEnv(ModelBasedEnvBase):
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         obs, act = tensordict.get("observation"), tensordict.get("action")
-        out = self.world_model.sample_step(obs, act, generator=self.rng)
+        needs_members = bool(self.uncertainty_kinds) or self.member_stats
+        out = self.world_model.sample_step(obs, act, generator=self.rng, all_members=needs_members)
         nxt = out["next_observation"]
         invalid = ~torch.isfinite(nxt).all(-1, keepdim=True) | (nxt.abs() > self.max_abs_state).any(-1, keepdim=True)
         nxt = torch.where(invalid, obs, nxt)
@@ -149,6 +150,8 @@ class EnsembleModelEnv(ModelBasedEnvBase):
             reward = torch.zeros(*self.batch_size, 1, device=self.device)
         td = TensorDict(observation=nxt, reward=reward, done=terminated.clone(), terminated=terminated,
                         batch_size=self.batch_size, device=self.device)
+        if not needs_members:
+            return td
         lim = self.max_abs_state
         stats = {k: torch.nan_to_num(out[f"member_{k}"], nan=lim, posinf=lim, neginf=-lim).clamp(-lim, lim)
                  for k in ("loc", "scale", "sample")}

@@ -33,6 +33,7 @@ from torch import nn
 from tqdm.auto import tqdm
 
 from ..checkpoint import atomic_save, safe_load
+from ..optim import adam
 
 _REF_WEIGHT_DECAY = (2.5e-5, 5e-5, 7.5e-5, 7.5e-5, 1e-4, 1e-4)
 
@@ -162,14 +163,17 @@ class GaussianEnsemble(nn.Module):
         self.input_mean.copy_(x.mean(0).float())
         self.input_std.copy_(std.float())
 
-    def _features(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+    def _inputs(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         if obs.shape[-1] != self.obs_dim or action.shape[-1] != self.act_dim:
             raise ValueError(
                 f"expected observation [..., {self.obs_dim}] and action [..., {self.act_dim}], got "
                 f"{tuple(obs.shape)} and {tuple(action.shape)}"
             )
         x = torch.cat([obs, action], -1)
-        x = ((x - self.input_mean) / self.input_std).clamp(-10.0, 10.0)
+        return ((x - self.input_mean) / self.input_std).clamp(-10.0, 10.0)
+
+    def _features(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        x = self._inputs(obs, action)
         if x.dim() == 2:
             x = x.unsqueeze(0).expand(self.num_members, -1, -1)
         elif x.dim() != 3 or x.shape[0] != self.num_members:
@@ -180,10 +184,40 @@ class GaussianEnsemble(nn.Module):
         h = self._features(obs, action)
         for layer in self.layers:
             h = self.activation(layer(h))
-        mean = self.mean_head(h)
-        logvar = self.logvar_head(h)
-        logvar = self.max_logvar - nn.functional.softplus(self.max_logvar - logvar)
-        logvar = self.min_logvar + nn.functional.softplus(logvar - self.min_logvar)
+        return self.mean_head(h), self._bound_logvar(self.logvar_head(h))
+
+    def _bound_logvar(self, logvar: torch.Tensor) -> torch.Tensor:
+        hi, lo = self.max_logvar, self.min_logvar  # [out_dim], shared by the members
+        logvar = hi - nn.functional.softplus(hi - logvar)
+        return lo + nn.functional.softplus(logvar - lo)
+
+    def forward_members(self, obs: torch.Tensor, action: torch.Tensor,
+                        member: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Mean and log-variance ``[B, out_dim]`` of row ``i`` under member ``member[i]`` only: ``1/E`` of
+        :meth:`forward`'s work (one ``addmm`` chain per distinct member), for rollouts that need no ensemble
+        statistics."""
+        x = self._inputs(obs, action)
+        if x.dim() != 2 or member.shape != x.shape[:1]:
+            raise ValueError(f"forward_members needs [B, D] inputs and member [B], got {tuple(x.shape)}, "
+                             f"{tuple(member.shape)}")
+        order = member.argsort(stable=True)
+        counts = torch.bincount(member, minlength=self.num_members).tolist()
+        xs = x[order]
+        layers = [(layer.weight, layer.bias) for layer in self.layers]
+        heads = [(h.weight, h.bias) for h in (self.mean_head, self.logvar_head)]
+        means, logvars, start = [], [], 0
+        for m, c in enumerate(counts):  # contiguous row blocks, one per member
+            if not c:
+                continue
+            h = xs[start : start + c]
+            start += c
+            for w, b in layers:
+                h = self.activation(torch.addmm(b[m], h, w[m]))
+            means.append(torch.addmm(heads[0][1][m], h, heads[0][0][m]))
+            logvars.append(self._bound_logvar(torch.addmm(heads[1][1][m], h, heads[1][0][m])))
+        mean, logvar = torch.empty(x.shape[0], self.out_dim, dtype=x.dtype), torch.empty(x.shape[0], self.out_dim,
+                                                                                        dtype=x.dtype)
+        mean[order], logvar[order] = torch.cat(means), torch.cat(logvars)
         return mean, logvar
 
     # ----------------------------------------------------------------------------------------- sampling
@@ -197,7 +231,8 @@ class GaussianEnsemble(nn.Module):
 
     @torch.no_grad()
     def sample_step(
-        self, obs: torch.Tensor, action: torch.Tensor, generator: torch.Generator | None = None
+        self, obs: torch.Tensor, action: torch.Tensor, generator: torch.Generator | None = None,
+        all_members: bool = True,
     ) -> dict[str, torch.Tensor]:
         """One model step for a batch ``obs [B, obs_dim]``, ``action [B, act_dim]``.
 
@@ -209,7 +244,21 @@ class GaussianEnsemble(nn.Module):
         - ``member_loc [E, B, obs_dim]``: member means of the next state ``s + μ_i``,
         - ``member_scale [E, B, obs_dim]``: aleatoric std ``σ_i`` of the state dims,
         - ``member_sample [E, B, obs_dim]``: every member's sampled next state.
+
+        With ``all_members=False`` only each row's chosen elite is evaluated (:meth:`forward_members`, ``E``×
+        less work) and the three ``member_*`` entries are left out: the same distribution of ``s'``, for
+        rollouts that need no uncertainty (the reward step's).
         """
+        if not all_members:
+            B, d = obs.shape[0], self.obs_dim
+            member = self.elites[torch.randint(self.num_elites, (B,), generator=generator, device=obs.device)]
+            mean, logvar = self.forward_members(obs, action, member)
+            noise = torch.randn(mean.shape, generator=generator, dtype=mean.dtype, device=mean.device)
+            chosen = mean + (0.5 * logvar).exp() * noise
+            out = {"next_observation": obs + chosen[:, :d], "member": member}
+            if self.predict_reward:
+                out["reward"] = chosen[:, d:]
+            return out
         mean, logvar = self(obs, action)
         std = (0.5 * logvar).exp()
         noise = torch.randn(mean.shape, generator=generator, dtype=mean.dtype, device=mean.device)
@@ -264,7 +313,7 @@ class GaussianEnsemble(nn.Module):
         layers = [*self.layers, self.mean_head, self.logvar_head]
         groups = [{"params": [l.weight], "weight_decay": wd} for l, wd in zip(layers, wd)]
         groups.append({"params": [l.bias for l in layers] + [self.max_logvar, self.min_logvar], "weight_decay": 0.0})
-        return torch.optim.Adam(groups, lr=cfg.lr)
+        return adam(groups, lr=cfg.lr)
 
     def fit(self, transitions: TensorDict, config: FitConfig | None = None) -> FitReport:
         """Fit on a TensorDict of transitions (``observation``, ``action``, ``("next", "observation")``, and

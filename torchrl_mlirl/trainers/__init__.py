@@ -1,7 +1,10 @@
-"""Training loops: Offline ML-IRL, behaviour cloning, and the online SAC used to build datasets."""
+"""Training loops: Offline ML-IRL, the offline imitation baselines (BC, IQ-Learn, ValueDICE), and the online SAC
+used to build datasets."""
 
 from .bc import BCConfig, BCTrainer
 from .mlirl import MLIRLTrainer
+from .offline_il import OfflineILConfig, OfflineILTrainer
 from .sac import OnlineSACConfig, OnlineSACTrainer
 
-__all__ = ["BCConfig", "BCTrainer", "MLIRLTrainer", "OnlineSACConfig", "OnlineSACTrainer"]
+__all__ = ["BCConfig", "BCTrainer", "MLIRLTrainer", "OfflineILConfig", "OfflineILTrainer", "OnlineSACConfig",
+           "OnlineSACTrainer"]

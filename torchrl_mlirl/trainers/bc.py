@@ -37,6 +37,7 @@ from ..envs import make_real_env
 from ..evaluation import evaluate_policy, run_summary
 from ..metrics import percent_of
 from ..modules import make_sac_actor
+from ..optim import adam
 from ..tasks import get_task
 
 
@@ -78,7 +79,7 @@ class BCTrainer:
         self.demos = demos
         self.actor = make_sac_actor(self.task.obs_dim, self.task.act_dim, cfg.num_cells)
         self.loss = BCLoss(self.actor)  # no loss_function: the NLL of the expert action under the actor
-        self.optim = torch.optim.Adam(self.loss.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+        self.optim = adam(self.loss.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
         pairs = demos.transitions().select("observation", "action")
         pairs["action"] = pairs["action"].clamp(-1 + 1e-3, 1 - 1e-3)
         self.buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(pairs.shape[0]))

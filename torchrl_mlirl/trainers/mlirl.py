@@ -52,8 +52,12 @@ from ..loggers import make_logger
 from ..metrics import pearson, percent_of, spearman
 from ..modules import GaussianEnsemble, make_qvalue, make_reward_model, make_sac_actor
 from ..objectives import MLIRLRewardLoss
+from ..optim import adam
 from ..tasks import get_task
 from .sac import sac_step
+
+
+METHOD_NAMES = {"learned": "mlirl", "true": "oracle", "fixed": "transfer"}
 
 
 class MLIRLTrainer:
@@ -104,19 +108,26 @@ class MLIRLTrainer:
                                 action_spec=self.actor.spec)
         self.sac_loss.make_value_estimator(gamma=cfg.gamma)
         self.target_updater = SoftUpdate(self.sac_loss, tau=cfg.tau)
-        self.sac_optim = torch.optim.Adam(self.sac_loss.parameters(), lr=cfg.lr)
+        self.sac_optim = adam(self.sac_loss.parameters(), lr=cfg.lr)
         self.reward = make_reward_model(d, a, cfg.reward_hidden, output_clamp=cfg.reward_clamp,
                                         output_activation=cfg.reward_output)
         self.reward_loss = MLIRLRewardLoss(self.reward, estimator=cfg.reward_estimator, gamma=cfg.reward_gamma,
                                            l2_coef=cfg.reward_l2, grad_penalty_coef=cfg.reward_grad_penalty)
-        self.reward_optim = torch.optim.Adam(self.reward_loss.parameters(), lr=cfg.reward_lr,
+        self.reward_optim = adam(self.reward_loss.parameters(), lr=cfg.reward_lr,
                                              weight_decay=cfg.reward_weight_decay)
 
         # ---------------------------------------------------------------- data
         n = transitions.shape[0]
-        if cfg.reward_source not in ("learned", "true"):
-            raise ValueError(f"reward_source must be 'learned' or 'true', got {cfg.reward_source!r}")
+        if cfg.reward_source not in ("learned", "true", "fixed"):
+            raise ValueError(f"reward_source must be 'learned', 'true' or 'fixed', got {cfg.reward_source!r}")
         self.oracle = cfg.reward_source == "true"
+        self.learns_reward = cfg.reward_source == "learned"
+        if cfg.reward_source == "fixed":
+            if not cfg.reward_path:
+                raise ValueError("reward_source='fixed' (reward transfer) needs reward_path")
+            ck = safe_load(cfg.reward_path)
+            self.reward.load_state_dict(ck["reward"] if "reward" in ck else ck)
+            self.reward.requires_grad_(False)
         if self.oracle and not world_model.predict_reward:
             raise ValueError("the oracle (reward_source='true') needs a world model with predict_reward=True")
         real = transitions.select(*self.KEYS).clone()  # the true reward is left behind here...
@@ -127,10 +138,11 @@ class MLIRLTrainer:
         else:
             real.set(("next", "reward"), torch.zeros(n, 1))
         real.set(("next", *ukey), torch.zeros(n, 1))
-        self.real_buffer = self._buffer(LazyTensorStorage(n))
+        self.relabel = None if self.oracle else Compose(*self._reward_transforms())
+        self.real_buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(n))
         self.real_buffer.extend(real)
         capacity = cfg.rollout_batch * cfg.horizon * cfg.model_retain_iters
-        self.model_buffer = self._buffer(LazyTensorStorage(capacity))
+        self.model_buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(capacity))
         self.buffer_keys = (*self.KEYS, ("next", "reward"), ("next", *ukey))
         g = torch.Generator().manual_seed(cfg.seed)
         self.eval_dataset = None
@@ -163,16 +175,13 @@ class MLIRLTrainer:
         self.ckpt_path = self.workdir / "checkpoint.pt"
         if resume and self.ckpt_path.exists():
             self.load_checkpoint(self.ckpt_path)
+            print(f"resuming from {self.ckpt_path}: iteration {self.state['iteration']}, "
+                  f"{self.state['sac_updates']} SAC updates", flush=True)
 
     def _reward_transforms(self) -> list:
         """``r_θ − λ·U`` for ML-IRL; ``r − λ·U`` (the env's or dataset's true reward) for the oracle."""
         pen = UncertaintyPenalty(self.cfg.penalty, self.cfg.penalty_coef)
         return [pen] if self.oracle else [LearnedReward(self.reward), pen]
-
-    def _buffer(self, storage) -> TensorDictReplayBuffer:
-        # ML-IRL relabels at sample time with the current r_θ; the oracle's stored rewards never go stale.
-        transform = None if self.oracle else Compose(*self._reward_transforms())
-        return TensorDictReplayBuffer(storage=storage, transform=transform)
 
     # ------------------------------------------------------------------------------------------------- steps
     def collect(self) -> TensorDict:
@@ -192,7 +201,10 @@ class MLIRLTrainer:
         if n_real:
             parts.append(self.real_buffer.sample(n_real))
         parts.append(self.model_buffer.sample(cfg.batch_size - n_real))
-        return torch.cat([p.select(*self.buffer_keys) for p in parts], 0)
+        batch = torch.cat([p.select(*self.buffer_keys) for p in parts], 0)
+        # ML-IRL relabels the whole minibatch once with the current r_θ (stored rewards go stale as θ moves);
+        # the oracle's stored rewards are the true ones and never go stale.
+        return batch if self.relabel is None else self.relabel(batch)
 
     def sac_update(self, batch: TensorDict) -> TensorDict:
         """One SAC step (actor, critics and α in one backward) and the target update."""
@@ -277,6 +289,22 @@ class MLIRLTrainer:
         return ev
 
     # ------------------------------------------------------------------------------------------------- loop
+    def run_iteration(self) -> dict[str, float]:
+        """One iteration without evaluation or checkpoint: collect model rollouts, ``sac_updates_per_iter`` SAC
+        updates on mixed minibatches, and (every ``reward_every`` iterations) the reward phase. Returns its logs."""
+        cfg, st = self.cfg, self.state
+        data = self.collect()
+        logs = {"model_done_rate": float(data["next", "done"].float().mean()),
+                "model_penalty": float(data["next", "penalty"].mean())}
+        for _ in range(cfg.sac_updates_per_iter):
+            out = self.sac_update(self.sample_batch())
+            st["sac_updates"] += 1
+        logs.update({k: float(out[k]) for k in ("loss_actor", "loss_qvalue", "loss_alpha", "alpha", "entropy")})
+        if self.learns_reward and st["iteration"] % cfg.reward_every == 0:
+            logs.update({k: float(v) for k, v in self.reward_update().items()})
+        st["iteration"] += 1
+        return logs
+
     def train(self, num_iters: int | None = None) -> dict:
         """Run until ``num_iters`` iterations in total (default ``config.num_iters``); returns the summary."""
         cfg, st = self.cfg, self.state
@@ -285,17 +313,7 @@ class MLIRLTrainer:
         t0 = time.perf_counter()
         try:
             while st["iteration"] < total:
-                data = self.collect()
-                logs = {"model_done_rate": float(data["next", "done"].float().mean()),
-                        "model_penalty": float(data["next", "penalty"].mean())}
-                for _ in range(cfg.sac_updates_per_iter):
-                    out = self.sac_update(self.sample_batch())
-                    st["sac_updates"] += 1
-                logs.update({k: float(out[k]) for k in ("loss_actor", "loss_qvalue", "loss_alpha", "alpha", "entropy")})
-                if not self.oracle and st["iteration"] % cfg.reward_every == 0:
-                    rl = self.reward_update()
-                    logs.update({k: float(v) for k, v in rl.items()})
-                st["iteration"] += 1
+                logs = self.run_iteration()
                 last = st["iteration"] >= total
                 if st["iteration"] % cfg.eval_every == 0 or last:
                     ev = self.evaluate()
@@ -322,7 +340,7 @@ class MLIRLTrainer:
         final = self.state["history"][-1] if self.state["history"] else {}
         st = self.state
         return run_summary(
-            self.task.name, self.cfg.dataset, "oracle" if self.oracle else "mlirl", self.cfg.seed, self.demos,
+            self.task.name, self.cfg.dataset, METHOD_NAMES[self.cfg.reward_source], self.cfg.seed, self.demos,
             st["history"], uses_true_reward=self.oracle,
             reward_pearson=final.get("reward_pearson_expert", final.get("reward_pearson_dataset")),
             reward_pearson_dataset=final.get("reward_pearson_dataset"),

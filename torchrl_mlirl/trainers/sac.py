@@ -35,6 +35,7 @@ from ..envs.real_env import make_real_env
 from ..evaluation import evaluate_policy
 from ..loggers import make_logger
 from ..modules.actor_critic import make_qvalue, make_sac_actor
+from ..optim import adam
 from ..tasks import get_task
 
 TRANSITION_KEYS = (
@@ -142,7 +143,7 @@ class OnlineSACTrainer:
         )
         self.loss.make_value_estimator(gamma=config.gamma)
         self.updater = SoftUpdate(self.loss, tau=config.tau)
-        self.optimizer = torch.optim.Adam(self.loss.parameters(), lr=config.lr)
+        self.optimizer = adam(self.loss.parameters(), lr=config.lr)
         self.replay_buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(config.buffer_size))
         self.logger = make_logger(logger, str(self.workdir), "sac")
         self.state = {"frames": 0, "updates": 0, "history": [], "reached_target": False, "wall_clock_s": 0.0}

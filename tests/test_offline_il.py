@@ -1,0 +1,45 @@
+import pytest
+import torch
+
+from torchrl_mlirl.data import ExpertDemos
+from torchrl_mlirl.trainers import OfflineILConfig, OfflineILTrainer
+
+
+def tiny(method, **kw):
+    return OfflineILConfig(task="hopper", method=method, num_steps=40, eval_every=20, eval_episodes=1,
+                           num_cells=(32, 32), batch_size=64, logger="", **kw)
+
+
+@pytest.mark.parametrize("method", ["iqlearn", "valuedice"])
+def test_offline_il_trains_resumes_and_ignores_the_dataset_reward(method, hopper_random, tmp_path):
+    demos = ExpertDemos.from_transitions(hopper_random, num_trajectories=3)
+    assert demos.transitions()["next", "terminated"].sum() == int(demos.terminated.sum())  # falls end in termination
+    tr = OfflineILTrainer(tiny(method), hopper_random, demos, tmp_path / "a")
+    before = [p.detach().clone() for p in tr.loss.parameters()]
+    s = tr.train()
+    assert s["method"] == method and s["gradient_steps"] == 40 and len(s["curve"]) == 2
+    assert s["reward_pearson"] is None and s["final_return"] is not None
+    assert all(not torch.equal(a, b) for a, b in zip(before, tr.loss.parameters()))
+    # resume: the counters continue from the checkpoint
+    more = OfflineILTrainer(OfflineILConfig(**{**tiny(method).__dict__, "num_steps": 60}), hopper_random, demos,
+                            tmp_path / "a")
+    assert more.state["steps"] == 40
+    assert more.train()["gradient_steps"] == 60
+    # a poisoned true reward changes nothing (it never enters the buffers)
+    poisoned = hopper_random.clone()
+    poisoned["next", "reward"] = torch.full_like(poisoned["next", "reward"], 1e6)
+    runs = []
+    for name, data in (("clean", hopper_random), ("poisoned", poisoned)):
+        torch.manual_seed(0)
+        t = OfflineILTrainer(tiny(method, seed=3), data, demos, tmp_path / name)
+        t.train()
+        runs.append(list(t.loss.parameters()))
+    assert all(torch.equal(a, b) for a, b in zip(*runs))
+
+
+def test_offline_il_rejects_bad_input(hopper_random, tmp_path):
+    demos = ExpertDemos.from_transitions(hopper_random, num_trajectories=2)
+    with pytest.raises(ValueError, match="method must be one of"):
+        OfflineILTrainer(tiny("gail"), hopper_random, demos, tmp_path)
+    with pytest.raises(ValueError, match="walker2d"):
+        OfflineILTrainer(OfflineILConfig(task="walker2d"), hopper_random, demos, tmp_path)
