@@ -3,8 +3,10 @@ used to build datasets."""
 
 from .bc import BCConfig, BCTrainer
 from .mlirl import MLIRLTrainer
+from .offline import OfflinePolicyTrainer
 from .offline_il import OfflineILConfig, OfflineILTrainer
 from .sac import OnlineSACConfig, OnlineSACTrainer
 
-__all__ = ["BCConfig", "BCTrainer", "MLIRLTrainer", "OfflineILConfig", "OfflineILTrainer", "OnlineSACConfig",
+__all__ = ["BCConfig", "BCTrainer", "MLIRLTrainer", "OfflineILConfig", "OfflineILTrainer", "OfflinePolicyTrainer",
+           "OnlineSACConfig",
            "OnlineSACTrainer"]

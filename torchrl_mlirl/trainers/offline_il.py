@@ -24,28 +24,18 @@ Example (tiny sizes):
 
 from __future__ import annotations
 
-import dataclasses
 import os
-import time
 from dataclasses import dataclass, field
-from pathlib import Path
 
-import torch
 from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
-from tqdm.auto import tqdm
 
-from ..checkpoint import atomic_save, atomic_write_json, rng_state, safe_load, set_rng_state
 from ..data.datasets import validate_transitions
 from ..data.demos import ExpertDemos
-from ..envs import make_real_env
-from ..evaluation import evaluate_policy, run_summary
-from ..loggers import make_logger
-from ..metrics import percent_of
 from ..modules import make_qvalue, make_sac_actor
 from ..objectives import IQLearnLoss, ValueDICELoss
 from ..optim import adam
-from ..tasks import get_task
+from .offline import OfflinePolicyTrainer
 
 METHODS = ("iqlearn", "valuedice")
 _KEYS = ("observation", "action", ("next", "observation"), ("next", "terminated"))
@@ -91,23 +81,18 @@ class OfflineILConfig:
     """Free-form notes stored with the results."""
 
 
-class OfflineILTrainer:
+class OfflineILTrainer(OfflinePolicyTrainer):
     """IQ-Learn or ValueDICE on ``demos`` (expert side) and ``transitions`` (the offline dataset, reward unused)."""
 
     def __init__(self, config: OfflineILConfig, transitions: TensorDict, demos: ExpertDemos,
                  workdir: str | os.PathLike, resume: bool = True):
-        self.cfg = cfg = config
+        cfg = config
         if cfg.method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {cfg.method!r}")
-        self.task = get_task(cfg.task)
         validate_transitions(transitions, task=cfg.task)
+        self.method = cfg.method
+        super().__init__(cfg, demos, workdir)
         d, a = self.task.obs_dim, self.task.act_dim
-        if demos.data["observation"].shape[-1] != d:
-            raise ValueError(f"demos have obs dim {demos.data['observation'].shape[-1]}, task {cfg.task} has {d}")
-        self.workdir = Path(workdir)
-        self.workdir.mkdir(parents=True, exist_ok=True)
-        torch.manual_seed(cfg.seed)
-        self.demos = demos
         self.actor = make_sac_actor(d, a, cfg.num_cells)
         critic = make_qvalue(d, a, cfg.num_cells)
         if cfg.method == "iqlearn":
@@ -126,15 +111,7 @@ class OfflineILTrainer:
         self.expert_buffer.extend(expert)
         self.data_buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(transitions.shape[0]))
         self.data_buffer.extend(transitions.select(*_KEYS).clone())  # the true reward is left behind
-        self.logger = make_logger(cfg.logger, str(self.workdir), cfg.method)
-        self.state = {"steps": 0, "history": [], "wall_clock_s": 0.0}
-        self.ckpt_path = self.workdir / "checkpoint.pt"
-        if resume and self.ckpt_path.exists():
-            ck = safe_load(self.ckpt_path)
-            self.loss.load_state_dict(ck["loss"])
-            self.optim.load_state_dict(ck["optim"])
-            set_rng_state(ck["rng"])
-            self.state = ck["state"]
+        self.maybe_resume(resume)
 
     def update(self) -> TensorDict:
         """One gradient step on an expert and a dataset minibatch."""
@@ -145,43 +122,4 @@ class OfflineILTrainer:
         self.optim.zero_grad(set_to_none=True)
         loss.backward()
         self.optim.step()
-        self.state["steps"] += 1
         return out.detach()
-
-    def evaluate(self) -> dict:
-        env = make_real_env(self.task.name, seed=self.cfg.seed + 7_000_000 + self.state["steps"])
-        res = evaluate_policy(env, self.actor, self.cfg.eval_episodes, deterministic=True)
-        env.close()
-        return {"sac_updates": self.state["steps"], "gradient_steps": self.state["steps"], **res.as_dict(),
-                "percent_of_demonstrator": percent_of(res.mean, self.demos.mean_return),
-                "d4rl_normalized": self.task.d4rl_normalized(res.mean)}
-
-    def train(self) -> dict:
-        cfg, st = self.cfg, self.state
-        bar = tqdm(total=cfg.num_steps, initial=st["steps"], desc=f"{cfg.method} {self.task.name}", unit="step")
-        t0 = time.perf_counter()
-        try:
-            while st["steps"] < cfg.num_steps:
-                out = self.update()
-                bar.update(1)
-                if st["steps"] % cfg.eval_every == 0 or st["steps"] == cfg.num_steps:
-                    ev = self.evaluate()
-                    st["history"].append(ev)
-                    if self.logger is not None:
-                        for k, v in {**{k: float(v) for k, v in out.items()}, "eval_return": ev["return_mean"]}.items():
-                            self.logger.log_scalar(k, v, step=st["steps"])
-                    bar.set_postfix(ret=f"{ev['return_mean']:.0f}")
-                    st["wall_clock_s"] += time.perf_counter() - t0
-                    t0 = time.perf_counter()
-                    atomic_save({"loss": self.loss.state_dict(), "optim": self.optim.state_dict(),
-                                 "rng": rng_state(), "state": st}, self.ckpt_path)
-        finally:
-            bar.close()
-        summary = self.summary()
-        atomic_write_json(summary, self.workdir / "summary.json")
-        return summary
-
-    def summary(self) -> dict:
-        return run_summary(self.task.name, self.cfg.dataset, self.cfg.method, self.cfg.seed, self.demos,
-                           self.state["history"], sac_updates=0, gradient_steps=self.state["steps"],
-                           wall_clock_s=self.state["wall_clock_s"], config=dataclasses.asdict(self.cfg))

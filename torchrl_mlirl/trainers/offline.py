@@ -1,0 +1,102 @@
+"""``OfflinePolicyTrainer``: the loop shared by the model-free offline baselines (BC, IQ-Learn, ValueDICE).
+
+A subclass builds ``self.loss`` (a TorchRL ``LossModule`` holding the actor ``self.actor``) and ``self.optim`` and
+implements ``update() -> TensorDict`` (one gradient step). This base runs ``num_steps`` of them with a tqdm bar,
+evaluates the deterministic actor in the real env every ``eval_every`` steps (the same evaluation as ML-IRL's),
+logs through TorchRL's loggers, checkpoints atomically (``weights_only``-safe), resumes, and writes
+``summary.json`` with the fields every run shares.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import time
+from pathlib import Path
+
+import torch
+from tensordict import TensorDict
+from tqdm.auto import tqdm
+
+from ..checkpoint import atomic_save, atomic_write_json, rng_state, safe_load, set_rng_state
+from ..data.demos import ExpertDemos
+from ..envs import make_real_env
+from ..evaluation import evaluate_policy, run_summary
+from ..loggers import make_logger
+from ..metrics import percent_of
+from ..tasks import get_task
+
+
+class OfflinePolicyTrainer:
+    """Base of the offline baselines; ``config`` needs ``task``, ``dataset``, ``seed``, ``num_steps``,
+    ``eval_every``, ``eval_episodes`` and ``logger``; ``method`` names the run in its summary."""
+
+    method: str = ""
+    actor: torch.nn.Module
+    loss: torch.nn.Module
+    optim: torch.optim.Optimizer
+
+    def __init__(self, config, demos: ExpertDemos, workdir: str | os.PathLike):
+        self.cfg = config
+        self.task = get_task(config.task)
+        if demos.data["observation"].shape[-1] != self.task.obs_dim:
+            raise ValueError(f"demos have obs dim {demos.data['observation'].shape[-1]}, task {config.task} has "
+                             f"{self.task.obs_dim}")
+        self.demos = demos
+        self.workdir = Path(workdir)
+        self.workdir.mkdir(parents=True, exist_ok=True)
+        torch.manual_seed(config.seed)
+        self.logger = make_logger(config.logger, str(self.workdir), self.method)
+        self.state = {"steps": 0, "history": [], "wall_clock_s": 0.0}
+        self.ckpt_path = self.workdir / "checkpoint.pt"
+
+    def maybe_resume(self, resume: bool) -> None:
+        """Call at the end of the subclass's ``__init__`` (once ``loss`` and ``optim`` exist)."""
+        if resume and self.ckpt_path.exists():
+            ck = safe_load(self.ckpt_path)
+            self.loss.load_state_dict(ck["loss"])
+            self.optim.load_state_dict(ck["optim"])
+            set_rng_state(ck["rng"])
+            self.state = ck["state"]
+
+    def update(self) -> TensorDict:
+        raise NotImplementedError
+
+    def evaluate(self) -> dict:
+        env = make_real_env(self.task.name, seed=self.cfg.seed + 7_000_000 + self.state["steps"])
+        res = evaluate_policy(env, self.actor, self.cfg.eval_episodes, deterministic=True)
+        env.close()
+        return {"sac_updates": self.state["steps"], "gradient_steps": self.state["steps"], **res.as_dict(),
+                "percent_of_demonstrator": percent_of(res.mean, self.demos.mean_return),
+                "d4rl_normalized": self.task.d4rl_normalized(res.mean)}
+
+    def train(self) -> dict:
+        cfg, st = self.cfg, self.state
+        bar = tqdm(total=cfg.num_steps, initial=st["steps"], desc=f"{self.method} {self.task.name}", unit="step")
+        t0 = time.perf_counter()
+        try:
+            while st["steps"] < cfg.num_steps:
+                out = self.update()
+                st["steps"] += 1
+                bar.update(1)
+                if st["steps"] % cfg.eval_every == 0 or st["steps"] == cfg.num_steps:
+                    ev = self.evaluate()
+                    st["history"].append(ev)
+                    if self.logger is not None:
+                        for k, v in {**{k: float(v) for k, v in out.items()}, "eval_return": ev["return_mean"]}.items():
+                            self.logger.log_scalar(k, v, step=st["steps"])
+                    bar.set_postfix(ret=f"{ev['return_mean']:.0f}")
+                    st["wall_clock_s"] += time.perf_counter() - t0
+                    t0 = time.perf_counter()
+                    atomic_save({"loss": self.loss.state_dict(), "optim": self.optim.state_dict(),
+                                 "rng": rng_state(), "state": st}, self.ckpt_path)
+        finally:
+            bar.close()
+        summary = self.summary()
+        atomic_write_json(summary, self.workdir / "summary.json")
+        return summary
+
+    def summary(self) -> dict:
+        return run_summary(self.task.name, self.cfg.dataset, self.method, self.cfg.seed, self.demos,
+                           self.state["history"], sac_updates=0, gradient_steps=self.state["steps"],
+                           wall_clock_s=self.state["wall_clock_s"], config=dataclasses.asdict(self.cfg))
