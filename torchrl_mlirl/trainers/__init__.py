@@ -8,5 +8,4 @@ from .offline_il import OfflineILConfig, OfflineILTrainer
 from .sac import OnlineSACConfig, OnlineSACTrainer
 
 __all__ = ["BCConfig", "BCTrainer", "MLIRLTrainer", "OfflineILConfig", "OfflineILTrainer", "OfflinePolicyTrainer",
-           "OnlineSACConfig",
-           "OnlineSACTrainer"]
+           "OnlineSACConfig", "OnlineSACTrainer"]
