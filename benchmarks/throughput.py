@@ -344,8 +344,10 @@ def bench_trainer(repeats: int, updates_per_iter: int, rollout_batch: int, workd
         times["bare_sac"].append(time.perf_counter() - t)
         t = time.perf_counter(); tr.collect(); times["collect"].append(time.perf_counter() - t)
         t = time.perf_counter()
-        for _ in range(updates_per_iter):
-            tr.sample_batch()
+        for start in range(0, updates_per_iter, tr.SAMPLE_CHUNK):  # as run_iteration draws them
+            chunk = tr.sample_batch(min(tr.SAMPLE_CHUNK, updates_per_iter - start))
+            for i in range(chunk.shape[0]):
+                chunk[i]
         times["sample_batch"].append(time.perf_counter() - t)
         t = time.perf_counter(); tr.reward_update(); times["reward_phase"].append(time.perf_counter() - t)
     tr.close()

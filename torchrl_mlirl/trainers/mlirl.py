@@ -76,6 +76,8 @@ class MLIRLTrainer:
     """
 
     KEYS = ("observation", "action", ("next", "observation"), ("next", "terminated"), ("next", "done"))
+    SAMPLE_CHUNK = 50
+    """SAC minibatches drawn and relabelled together (one replay-buffer call and one r_θ forward for 50)."""
 
     def __init__(self, config: MLIRLConfig, transitions: TensorDict, demos: ExpertDemos,
                  world_model: GaussianEnsemble, workdir: str | os.PathLike, eval_expert: TensorDict | None = None,
@@ -193,18 +195,22 @@ class MLIRLTrainer:
         self.state["model_frames"] += data.numel()
         return data
 
-    def sample_batch(self) -> TensorDict:
-        """A SAC minibatch: ``real_ratio`` real and the rest model transitions, rewards from the current r_θ."""
+    def sample_batch(self, num_batches: int | None = None) -> TensorDict:
+        """A SAC minibatch ``[batch_size]`` (or ``num_batches`` of them, ``[num_batches, batch_size]``, drawn at
+        once): ``real_ratio`` real and the rest model transitions, rewards from the current r_θ − λ·U."""
         cfg = self.cfg
+        k = num_batches or 1
         n_real = int(round(cfg.batch_size * cfg.real_ratio))
         parts = []
         if n_real:
-            parts.append(self.real_buffer.sample(n_real))
-        parts.append(self.model_buffer.sample(cfg.batch_size - n_real))
-        batch = torch.cat([p.select(*self.buffer_keys) for p in parts], 0)
-        # ML-IRL relabels the whole minibatch once with the current r_θ (stored rewards go stale as θ moves);
-        # the oracle's stored rewards are the true ones and never go stale.
-        return batch if self.relabel is None else self.relabel(batch)
+            parts.append(self.real_buffer.sample(k * n_real).select(*self.buffer_keys).reshape(k, n_real))
+        n_model = cfg.batch_size - n_real
+        parts.append(self.model_buffer.sample(k * n_model).select(*self.buffer_keys).reshape(k, n_model))
+        batch = torch.cat(parts, 1)
+        # ML-IRL relabels the minibatches with the current r_θ (stored rewards go stale as θ moves); the oracle's
+        # stored rewards are the true ones and never go stale.
+        batch = batch if self.relabel is None else self.relabel(batch)
+        return batch if num_batches else batch[0]
 
     def sac_update(self, batch: TensorDict) -> TensorDict:
         """One SAC step (actor, critics and α in one backward) and the target update."""
@@ -296,9 +302,13 @@ class MLIRLTrainer:
         data = self.collect()
         logs = {"model_done_rate": float(data["next", "done"].float().mean()),
                 "model_penalty": float(data["next", "penalty"].mean())}
-        for _ in range(cfg.sac_updates_per_iter):
-            out = self.sac_update(self.sample_batch())
-            st["sac_updates"] += 1
+        done = 0
+        while done < cfg.sac_updates_per_iter:  # r_θ is fixed during the policy phase: draw minibatches in chunks
+            chunk = self.sample_batch(min(self.SAMPLE_CHUNK, cfg.sac_updates_per_iter - done))
+            for i in range(chunk.shape[0]):
+                out = self.sac_update(chunk[i])
+                st["sac_updates"] += 1
+            done += chunk.shape[0]
         logs.update({k: float(out[k]) for k in ("loss_actor", "loss_qvalue", "loss_alpha", "alpha", "entropy")})
         if self.learns_reward and st["iteration"] % cfg.reward_every == 0:
             logs.update({k: float(v) for k, v in self.reward_update().items()})
