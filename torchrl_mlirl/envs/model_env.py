@@ -5,7 +5,9 @@ prediction is non-finite or exploding (``|s'| > max_abs_state``; their ``s'`` is
 reaches SAC), and writes the ensemble uncertainty that penalties need under ``("uncertainty", kind)`` (and, with
 ``member_stats=True``, the per-member ``ensemble_loc``/``ensemble_scale``/``ensemble_sample`` ``[B, E, d]``).
 The reward is zero (a :class:`LearnedReward` transform sets it), or the ensemble's reward head with
-``use_model_reward=True`` (the oracle baseline, which uses the true reward).
+``use_model_reward=True`` (the oracle baseline, which uses the true reward). With no ``uncertainty_kinds`` and no
+``member_stats`` (the reward step's rollouts), a step evaluates only each row's chosen elite: 1/E of the work, the
+same distribution of ``s'``.
 
 ``reset()`` — plain, from a collector, or the auto-reset after ``done`` — draws fresh start states uniformly from
 ``start_states`` (dataset states for policy training, expert initial states for the reward step);
