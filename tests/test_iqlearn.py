@@ -57,3 +57,27 @@ def test_expert_only_and_errors():
         loss_fn(TensorDict(policy=side(8, 0.0, 0)))
     with pytest.raises(KeyError, match="lacks"):
         loss_fn(TensorDict(expert=side(8, 0.0, 0).exclude(("next", "terminated"))))
+
+
+def test_critic_loss_equals_the_inverse_objective_by_hand():
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    loss_fn = make(chi2_coef=0.5)
+    expert, policy = side(16, 1.0, 0, terminal_every=4), side(16, -1.0, 1)
+    with set_exploration_type(ExplorationType.DETERMINISTIC):  # V(s) without sampling noise: comparable values
+        out = loss_fn(TensorDict(expert=expert, policy=policy))
+
+        def V(obs):
+            a, logp = loss_fn._pi(obs, loss_fn.actor_network_params)
+            return loss_fn._q(obs, a, loss_fn.qvalue_network_params) - loss_fn.alpha * logp
+
+        def next_v(td):
+            return (1.0 - td["next", "terminated"].squeeze(-1).float()) * V(td["next", "observation"])
+
+        y = loss_fn._q(expert["observation"], expert["action"], loss_fn.qvalue_network_params) - 0.99 * next_v(expert)
+        value = torch.cat([V(t["observation"]) - 0.99 * next_v(t) for t in (expert, policy)]).mean()
+        expected = -y.mean() + value + y.pow(2).mean() / (4 * 0.5)
+        q_policy = loss_fn._q(policy["observation"], policy["action"], loss_fn.qvalue_network_params)
+        reward_policy = (q_policy - 0.99 * next_v(policy)).mean()
+    assert torch.allclose(out["loss_qvalue"], expected, atol=1e-5)
+    assert torch.allclose(out["reward_policy"], reward_policy, atol=1e-5)

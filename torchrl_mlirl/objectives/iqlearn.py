@@ -135,14 +135,13 @@ class IQLearnLoss(LossModule):
         keys = (k.observation, k.action, ("next", k.observation), ("next", k.terminated))
         mix = expert if policy is None else torch.cat([expert.select(*keys), policy.select(*keys)], 0)
 
-        def next_value(side):
-            not_done = 1.0 - side.get(("next", k.terminated)).reshape(side.shape).float()
-            return not_done * self._value(side.get(("next", k.observation)))
-
+        n_e = expert.numel()
+        not_done = 1.0 - mix.get(("next", k.terminated)).reshape(mix.shape).float()
+        v_next = not_done * self._value(mix.get(("next", k.observation)))  # V(s') once for expert and policy rows
+        v_now = self._value(mix.get(k.observation))
         y_expert = self._q(expert.get(k.observation), expert.get(k.action), self.qvalue_network_params) \
-            - self.gamma * next_value(expert)
-        value_term = (self._value(mix.get(k.observation)) - self.gamma * next_value(mix)).mean()
-        loss_q = -y_expert.mean() + value_term
+            - self.gamma * v_next[:n_e]
+        loss_q = -y_expert.mean() + (v_now - self.gamma * v_next).mean()
         if self.chi2_coef:
             loss_q = loss_q + y_expert.pow(2).mean() / (4 * self.chi2_coef)
         # actor: soft-greedy w.r.t. Q (critic parameters detached)
@@ -151,7 +150,9 @@ class IQLearnLoss(LossModule):
         q_pi = self._q(obs, a, self.qvalue_network_params.detach())
         loss_actor = (self.alpha * logp - q_pi).mean()
         out = {"loss_qvalue": loss_q, "loss_actor": loss_actor, "reward_expert": y_expert.detach().mean(),
-               "value_expert": self._value(expert.get(k.observation)).detach().mean()}
+               "value_expert": v_now[:n_e].detach().mean()}
         if policy is not None:
-            out["reward_policy"] = self.reward(policy).mean()
+            with torch.no_grad():
+                q_policy = self._q(policy.get(k.observation), policy.get(k.action), self.qvalue_network_params)
+            out["reward_policy"] = (q_policy - self.gamma * v_next[n_e:].detach()).mean()
         return TensorDict(out, batch_size=[])
