@@ -6,15 +6,18 @@ One iteration:
    collects ``rollout_batch × h`` model transitions from dataset start states with the SAC actor, into a FIFO
    model buffer;
 2. ``sac_updates_per_iter`` SAC (TorchRL ``SACLoss``) updates on minibatches that mix model transitions and real
-   dataset transitions (``real_ratio``); both buffers relabel rewards at sample time with the *current*
-   ``r_θ(s, a) − λ·U(s, a)`` (``U = 0`` for real data). **The dataset's true reward is never stored in the
-   buffers**: it is kept apart for the evaluation metrics only;
+   dataset transitions (``real_ratio``), drawn ``SAMPLE_CHUNK`` at a time and relabelled at sample time with the
+   *current* ``r_θ(s, a) − λ·U(s, a)`` (``U = 0`` for real data). **The dataset's true reward is never stored in
+   the buffers**: it is kept apart for the evaluation metrics only;
 3. every ``reward_every`` iterations, ``reward_steps`` steps of ``MLIRLRewardLoss``: the expert side from the demos,
    the agent side from model rollouts of the current policy started at the demos' initial states (or from the
    model buffer);
 4. every ``eval_every`` iterations: deterministic episodes in the real MuJoCo env, the percentage of the
    demonstrator's return, the D4RL-normalised score, and reward-recovery correlations (r_θ vs. the true reward on
    held-out expert transitions and on dataset transitions).
+
+``reward_source="true"`` is the oracle (MOPO on the true reward, no reward phase) and ``reward_source="fixed"``
+reward transfer (the same loop on a frozen r_θ loaded from ``reward_path``, no reward phase).
 
 Everything needed to continue (networks, targets, α, reward net, optimisers, model buffer, RNG states, counters,
 history) is checkpointed atomically; ``MLIRLTrainer(..., resume=True)`` continues a killed run.
@@ -115,8 +118,7 @@ class MLIRLTrainer:
                                         output_activation=cfg.reward_output)
         self.reward_loss = MLIRLRewardLoss(self.reward, estimator=cfg.reward_estimator, gamma=cfg.reward_gamma,
                                            l2_coef=cfg.reward_l2, grad_penalty_coef=cfg.reward_grad_penalty)
-        self.reward_optim = adam(self.reward_loss.parameters(), lr=cfg.reward_lr,
-                                             weight_decay=cfg.reward_weight_decay)
+        self.reward_optim = adam(self.reward_loss.parameters(), lr=cfg.reward_lr, weight_decay=cfg.reward_weight_decay)
 
         # ---------------------------------------------------------------- data
         n = transitions.shape[0]
