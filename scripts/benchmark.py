@@ -128,7 +128,11 @@ def run_ray(a, cells) -> list[tuple[str, int]]:
     while pending:
         done, _ = ray.wait(list(pending), num_returns=1)
         name, result = pending.pop(done[0])
-        rc, text = ray.get(done[0])
+        try:
+            rc, text = ray.get(done[0])
+        except ray.exceptions.RayError as e:  # the worker died or the task could not run: a failed cell
+            print(f"{name}: Ray task failed: {e}", flush=True)
+            rc, text = -1, None
         if text is not None and not result.exists():  # the worker's disk is not shared with the driver
             result.parent.mkdir(parents=True, exist_ok=True)
             result.write_text(text)
