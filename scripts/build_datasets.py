@@ -6,6 +6,12 @@ Resumable: finished datasets are skipped, the SAC run resumes from its checkpoin
 ``benchmarks/datasets/<task>.json``.
 
     python scripts/build_datasets.py --tasks hopper --experts ../shared/experts
+
+A build that trains SAC leaves its medium actor beside the manifest (``benchmarks/datasets/<task>_medium_policy.pt``,
+~300 KB); on a fresh machine the ``medium`` and ``medium-expert`` data are then rebuilt in minutes without SAC:
+
+    python scripts/build_datasets.py --tasks hopper --experts ../shared/experts --medium-policy benchmarks/datasets \
+        --stages medium-expert
 """
 
 from __future__ import annotations
@@ -37,6 +43,9 @@ def main(argv=None) -> int:
     p.add_argument("--sac-eval-every", type=int, default=5_000)
     p.add_argument("--sac-eval-episodes", type=int, default=10)
     p.add_argument("--sac-eval-every-near-target", type=int, default=1_000)
+    p.add_argument("--medium-policy", default=None,
+                   help="roll out this medium actor (a <task>_medium_policy.pt, or the folder holding them, e.g. "
+                        "benchmarks/datasets) instead of training SAC; skips medium-replay")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
     a = p.parse_args(argv)
@@ -51,7 +60,7 @@ def main(argv=None) -> int:
                           eval_every_near_target=a.sac_eval_every_near_target, num_threads=a.threads)
     cfg = BuildConfig(expert_size=a.expert_size, medium_size=a.medium_size, random_size=a.random_size,
                       target_fraction=a.target_fraction, sac_total_frames=a.sac_frames, sac=sac, seed=a.seed,
-                      stages=tuple(a.stages))
+                      stages=tuple(a.stages), medium_policy=a.medium_policy)
     for task in a.tasks:
         m = build_task(task, a.experts, a.cache_dir, cfg, manifest_dir=a.manifest_dir or None)
         sizes = {k: v["size"] for k, v in m["datasets"].items()}

@@ -48,6 +48,26 @@ def test_builder_end_to_end_and_rerun_skips(experts_dir, tmp_path):
     assert m2["datasets"] == m["datasets"]
 
 
+def test_builder_rebuilds_medium_from_the_saved_policy_without_sac(experts_dir, tmp_path):
+    cache, man = tmp_path / "cache", tmp_path / "manifests"
+    build_task("hopper", experts_dir, cache, tiny_build_config(stages=("medium",)), manifest_dir=man)
+    assert (man / "hopper_medium_policy.pt").exists()
+    fresh = tmp_path / "fresh"
+    m = build_task("hopper", experts_dir, fresh, tiny_build_config(medium_policy=str(man)))
+    assert "medium-replay" not in m["datasets"] and not (fresh / "hopper" / "sac" / "checkpoint.pt").exists()
+    assert m["medium_policy"]["source"] == str(man / "hopper_medium_policy.pt")
+    assert m["medium_policy"]["sac_frames"] > 0  # the policy's record comes from the manifest beside it
+    # same policy file, same env seeds, same torch seed: the same data
+    a, b = load_transitions(cache / "hopper" / "medium"), load_transitions(fresh / "hopper" / "medium")
+    assert torch.equal(a["action"], b["action"]) and torch.equal(a["next", "reward"], b["next", "reward"])
+    assert m["datasets"]["medium-expert"]["size"] == 2100
+    with pytest.raises(ValueError, match="does not fit the SAC actor of Walker2d-v5"):
+        build_task("walker2d", experts_dir, tmp_path / "w", tiny_build_config(
+            stages=("medium",), medium_policy=str(man / "hopper_medium_policy.pt")))
+    with pytest.raises(FileNotFoundError, match="no medium policy for 'walker2d'"):
+        build_task("walker2d", experts_dir, tmp_path / "w", tiny_build_config(medium_policy=str(man)))
+
+
 def test_builder_sac_resumes_until_target(experts_dir, tmp_path):
     cache = tmp_path / "cache"
     cfg = tiny_build_config(target_return=1e9, stages=("medium-replay",))

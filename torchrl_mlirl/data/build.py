@@ -14,6 +14,13 @@ Every dataset carries the true reward (for scoring and the oracle baseline only)
 exists and resumes the SAC run from its checkpoint. ``manifest.json`` records sizes, returns, seeds, versions and
 the wall-clock of each stage.
 
+The SAC run is the expensive stage (hours on 2 cores); its product, the medium actor, is small (~300 KB). The
+builder copies it next to the manifest as ``<task>_medium_policy.pt`` (a ``state_dict``, loaded with
+``weights_only=True``), and ``BuildConfig.medium_policy`` rolls out such a file instead of training SAC, so that
+``medium`` and ``medium-expert`` are rebuilt in minutes on a fresh machine (``medium-replay``, the SAC run's replay
+buffer, needs the SAC run itself). Rollouts seed torch's RNG from their env seed, so a rebuild from the same policy
+file reproduces the same data.
+
 Seeds: dataset episodes use env seeds ``>= 1_000_000``; expert demonstrations (``torchrl_mlirl.data.demos``) use
 seeds below that, so the two never share an initial state.
 
@@ -83,6 +90,9 @@ class BuildConfig:
     """Base seed: SAC, env seeds of every dataset's episodes."""
     stages: tuple[str, ...] = DATASET_TYPES
     """Which datasets to build (a subset of ``DATASET_TYPES``; ``medium-expert`` needs both parts)."""
+    medium_policy: str | None = None
+    """A medium actor ``state_dict`` written by an earlier build (``<task>_medium_policy.pt``, or the folder
+    holding it) to roll out instead of training SAC; ``medium-replay`` is then skipped."""
 
 
 # --------------------------------------------------------------------------------------------------- rollouts
@@ -272,6 +282,7 @@ def build_task(
             return
         t0 = time.perf_counter()
         seed = DATASET_SEED_BASE + _SEED_OFFSETS[name] + cfg.seed * 100_000
+        torch.manual_seed(seed)  # stochastic policies sample from torch's RNG: same seed, same data
         td, eps = collect_transitions(spec.env_id, act, size, seed, desc=f"{spec.name} {name}")
         info = {"task": spec.name, "dataset": name, "size": size, "env_seed_start": seed,
                 **episode_stats(eps), **(extra or {})}
@@ -293,13 +304,27 @@ def build_task(
         expert = load_expert(expert_path, spec.name, stochastic=True)
         rollout_stage("expert", torch_policy_fn(expert, True), cfg.expert_size, {"policy": "expert (stochastic)"})
 
+    policy_file = medium_policy_file(cfg.medium_policy, spec.name) if cfg.medium_policy else None
+    if policy_file is not None and "medium-replay" in need:
+        need.discard("medium-replay")
+        if "medium-replay" not in manifest["datasets"]:
+            print(f"{spec.name}: medium-replay skipped (it is the SAC run's replay buffer; {policy_file} replaces "
+                  "the SAC run)", flush=True)
+
     if "medium" in need or "medium-replay" in need:
         expert_ret = manifest["datasets"]["expert"]["return_mean"]
         target = cfg.target_return if cfg.target_return is not None else cfg.target_fraction * expert_ret
         sac_cfg = OnlineSACConfig(**{**asdict(cfg.sac), "target_return": target, "total_frames": cfg.sac_total_frames,
                                      "seed": DATASET_SEED_BASE + _SEED_OFFSETS["sac"] + cfg.seed * 100_000})
         sac_dir = root / "sac"
-        if not (dataset_exists(root / "medium-replay") and (sac_dir / "medium_policy.pt").exists()):
+        if policy_file is not None and not (sac_dir / "medium_policy.pt").exists():
+            _check_medium_policy(policy_file, spec, sac_cfg.num_cells)
+            sac_dir.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(policy_file, sac_dir / "medium_policy.pt")
+            record = (_read_json(policy_file.parent / f"{spec.name}.json") or {}).get("medium_policy", {})
+            manifest["medium_policy"] = {**record, "source": str(policy_file)}
+            save_manifest()
+        elif not (dataset_exists(root / "medium-replay") and (sac_dir / "medium_policy.pt").exists()):
             t0 = time.perf_counter()
             trainer = OnlineSACTrainer(spec.name, sac_cfg, sac_dir)
             st = trainer.train()
@@ -311,6 +336,8 @@ def build_task(
                     f"sac_total_frames and rerun (it resumes from {sac_dir / 'checkpoint.pt'})"
                 )
             atomic_save(trainer.actor.state_dict(), sac_dir / "medium_policy.pt")
+            if manifest_dir is not None:
+                atomic_save(trainer.actor.state_dict(), Path(manifest_dir) / f"{spec.name}_medium_policy.pt")
             last = st["history"][-1]
             manifest["medium_policy"] = {"target_return": target, "expert_return": expert_ret, **last,
                                          "sac_frames": st["frames"], "sac_updates": st["updates"],
@@ -327,10 +354,7 @@ def build_task(
                 manifest["datasets"]["medium-replay"] = info
             save_manifest()
         if "medium" in need and not dataset_exists(root / "medium"):
-            from ..modules.actor_critic import make_sac_actor
-
-            actor = make_sac_actor(spec.obs_dim, spec.act_dim, sac_cfg.num_cells)
-            actor.load_state_dict(torch.load(sac_dir / "medium_policy.pt", weights_only=True))
+            actor = _check_medium_policy(sac_dir / "medium_policy.pt", spec, sac_cfg.num_cells)
             rollout_stage("medium", torch_policy_fn(actor, True), cfg.medium_size, {"policy": "SAC medium (stochastic)"})
 
     if "medium-expert" in need and not dataset_exists(root / "medium-expert"):
@@ -371,6 +395,29 @@ def datasets_table(manifest_dir: str | os.PathLike) -> str:
                          + (f"; the medium dataset's episodes average {got:.1f} "
                             f"({100 * got / mp['target_return']:.0f}% of the target)" if got is not None else ""))
     return "\n".join(rows + [""] + notes) + "\n"
+
+
+def medium_policy_file(path: str | os.PathLike, task: str) -> Path:
+    """``path`` itself, or ``path/<task>_medium_policy.pt`` if ``path`` is a folder; raises if it does not exist."""
+    path = Path(path)
+    file = path / f"{task}_medium_policy.pt" if path.is_dir() else path
+    if not file.is_file():
+        raise FileNotFoundError(f"no medium policy for {task!r} at {file} (an earlier build writes "
+                                f"<manifest-dir>/{task}_medium_policy.pt)")
+    return file
+
+
+def _check_medium_policy(path: Path, spec, num_cells) -> torch.nn.Module:
+    """The SAC actor of ``spec`` with the weights of ``path``; a clear error if they belong to another task/size."""
+    from ..modules.actor_critic import make_sac_actor
+
+    actor = make_sac_actor(spec.obs_dim, spec.act_dim, num_cells)
+    try:
+        actor.load_state_dict(torch.load(path, weights_only=True))
+    except RuntimeError as e:
+        raise ValueError(f"{path} does not fit the SAC actor of {spec.env_id} (obs {spec.obs_dim}, act "
+                         f"{spec.act_dim}, hidden {tuple(num_cells)}): {e}") from None
+    return actor
 
 
 def _episodes_from(td: TensorDict, max_episode_steps: int = 1000) -> list[dict]:
