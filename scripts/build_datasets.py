@@ -43,6 +43,10 @@ def main(argv=None) -> int:
     p.add_argument("--sac-eval-every", type=int, default=5_000)
     p.add_argument("--sac-eval-episodes", type=int, default=10)
     p.add_argument("--sac-eval-every-near-target", type=int, default=1_000)
+    p.add_argument("--sac-confirm-episodes", type=int, default=50,
+                   help="episodes that confirm an evaluation near the target before SAC stops")
+    p.add_argument("--target-tolerance", type=float, default=0.15,
+                   help="SAC stops within this fraction of the target (confirmed)")
     p.add_argument("--medium-policy", default=None,
                    help="roll out this medium actor (a <task>_medium_policy.pt, or the folder holding them, e.g. "
                         "benchmarks/datasets) instead of training SAC; skips medium-replay")
@@ -57,7 +61,8 @@ def main(argv=None) -> int:
     if a.threads:
         torch.set_num_threads(a.threads)
     sac = OnlineSACConfig(eval_every=a.sac_eval_every, eval_episodes=a.sac_eval_episodes,
-                          eval_every_near_target=a.sac_eval_every_near_target, num_threads=a.threads)
+                          eval_every_near_target=a.sac_eval_every_near_target, num_threads=a.threads,
+                          confirm_episodes=a.sac_confirm_episodes, target_tolerance=a.target_tolerance)
     cfg = BuildConfig(expert_size=a.expert_size, medium_size=a.medium_size, random_size=a.random_size,
                       target_fraction=a.target_fraction, sac_total_frames=a.sac_frames, sac=sac, seed=a.seed,
                       stages=tuple(a.stages), medium_policy=a.medium_policy)

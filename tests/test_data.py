@@ -15,7 +15,7 @@ from torchrl_mlirl.trainers.sac import OnlineSACConfig
 # ------------------------------------------------------------------------------------------------ builder
 def tiny_build_config(**kw):
     sac = OnlineSACConfig(init_random_frames=500, frames_per_batch=250, eval_every=500, eval_episodes=1,
-                          eval_max_steps=100, batch_size=32, num_cells=(32, 32), utd=0.2)
+                          eval_max_steps=100, batch_size=32, num_cells=(32, 32), utd=0.2, confirm_episodes=1)
     base = dict(expert_size=1500, medium_size=600, random_size=400, sac_total_frames=1000, sac=sac,
                 target_return=-1e9)
     base.update(kw)
@@ -46,6 +46,10 @@ def test_builder_end_to_end_and_rerun_skips(experts_dir, tmp_path):
     m2 = build_task("hopper", experts_dir, cache, tiny_build_config())
     assert os.path.getmtime(cache / "hopper" / "medium" / "info.json") == stamp
     assert m2["datasets"] == m["datasets"]
+    # a lost manifest is rebuilt from the datasets' own info.json
+    os.remove(cache / "hopper" / "manifest.json")
+    m3 = build_task("hopper", experts_dir, cache, tiny_build_config())
+    assert m3["datasets"] == m["datasets"]
 
 
 def test_builder_rebuilds_medium_from_the_saved_policy_without_sac(experts_dir, tmp_path):
@@ -242,3 +246,31 @@ def test_sac_evaluates_more_often_near_the_target(tmp_path):
     st = OnlineSACTrainer("hopper", cfg, tmp_path, logger=None).train()
     assert [h["frames"] for h in st["history"]] == [500, 750, 1000]
     assert not st["reached_target"]
+
+
+@pytest.mark.parametrize("target, confirmed, stops, overshoot", [
+    (100.0, 80.0, False, None),   # the confirmation falls below target − 15%: keep training
+    (100.0, 90.0, True, False),   # inside the band
+    (100.0, 130.0, True, True),   # above it: stop, flagged
+    (100.0, None, False, None),   # the evaluation itself is below target − 7.5%: no confirmation
+])
+def test_sac_stopping_band_with_confirmation(tmp_path, monkeypatch, target, confirmed, stops, overshoot):
+    from torchrl_mlirl.evaluation import EvalResult
+    from torchrl_mlirl.trainers import sac as sac_mod
+
+    calls = []
+
+    def fake_eval(env, policy, n, deterministic, max_steps):
+        calls.append(n)
+        return EvalResult([confirmed] * n, [10] * n)
+
+    monkeypatch.setattr(sac_mod, "evaluate_policy", fake_eval)
+    cfg = OnlineSACConfig(target_return=target, confirm_episodes=7, num_cells=(8,))
+    trainer = sac_mod.OnlineSACTrainer("hopper", cfg, tmp_path, logger=None)
+    ev = {}
+    score = 95.0 if confirmed is not None else 92.0
+    assert trainer._check_target(ev, score) is stops
+    assert calls == ([7] if confirmed is not None else [])
+    if confirmed is not None:
+        assert ev["confirmed_return"] == confirmed and ev["confirmed_episodes"] == 7
+    assert ev.get("overshoot") is overshoot

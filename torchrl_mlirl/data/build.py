@@ -276,6 +276,11 @@ def build_task(
         if manifest_dir is not None:
             atomic_write_json(manifest, Path(manifest_dir) / f"{spec.name}.json")
 
+    for name in DATASET_TYPES:  # datasets on disk whose record the manifest lost (e.g. it was deleted)
+        if dataset_exists(root / name) and name not in manifest["datasets"]:
+            info = _read_json(root / name / "info.json")
+            manifest["datasets"][name] = {k: v for k, v in info.items() if k != "episodes"}
+
     def rollout_stage(name: str, act, size: int, extra: dict | None = None):
         path = root / name
         if dataset_exists(path):
@@ -389,9 +394,12 @@ def datasets_table(manifest_dir: str | os.PathLike) -> str:
         mp = m.get("medium_policy")
         if mp:
             got = m["datasets"].get("medium", {}).get("return_mean")
+            confirmed = (f", confirmed {mp['confirmed_return']:.1f} over {mp['confirmed_episodes']} episodes"
+                         if "confirmed_return" in mp else "")
             notes.append(f"- {m['task']}: SAC stopped after {mp['sac_frames']} steps when its stochastic evaluation "
-                         f"({mp['return_stochastic']:.1f}, deterministic {mp['return_deterministic']:.1f}) reached the "
-                         f"target {mp['target_return']:.1f} (1/3 of the expert dataset's {mp['expert_return']:.1f})"
+                         f"({mp['return_stochastic']:.1f}{confirmed}; deterministic {mp['return_deterministic']:.1f}) "
+                         f"reached the target {mp['target_return']:.1f} (1/3 of the expert dataset's "
+                         f"{mp['expert_return']:.1f})"
                          + (f"; the medium dataset's episodes average {got:.1f} "
                             f"({100 * got / mp['target_return']:.0f}% of the target)" if got is not None else ""))
     return "\n".join(rows + [""] + notes) + "\n"

@@ -103,7 +103,16 @@ class OnlineSACConfig:
     """Score the stochastic policy for the stopping rule (the ``medium`` dataset is sampled from it); the
     deterministic return is logged too."""
     target_return: float | None = None
-    """Stop at the first evaluation whose mean return is at least this (``None``: train ``total_frames``)."""
+    """Stop once the policy's return is confirmed close to this (see ``target_tolerance``; ``None``: train
+    ``total_frames``)."""
+    target_tolerance: float = 0.15
+    """Stopping band, as a fraction of ``|target_return|``. An evaluation that reaches ``target − tolerance/2``
+    triggers a confirmation with ``confirm_episodes`` more episodes; the run stops if their mean reaches
+    ``target − tolerance`` (a confirmed mean above ``target + tolerance`` stops it too, flagged ``overshoot``).
+    With 10 episodes alone hopper's estimate has a ±25% standard error, and stopping at the first estimate above
+    the target gave medium datasets at 128% and 139% of it."""
+    confirm_episodes: int = 50
+    """Episodes of the confirmation evaluation (``0``: stop on the evaluation itself)."""
     seed: int = 0
     """Seed of torch, the env and the buffer sampling."""
     num_threads: int | None = None
@@ -197,6 +206,26 @@ class OnlineSACTrainer:
         return {"frames": self.state["frames"], "return_deterministic": det.mean, "return_stochastic": sto.mean,
                 "return_stochastic_std": sto.std}
 
+    def _check_target(self, ev: dict, score: float) -> bool:
+        """The stopping rule of ``target_return`` / ``target_tolerance`` / ``confirm_episodes``; adds the
+        confirmation's numbers to ``ev``. True when the run should stop."""
+        cfg = self.cfg
+        if cfg.target_return is None:
+            return False
+        band = cfg.target_tolerance * abs(cfg.target_return)
+        if score < cfg.target_return - band / 2:
+            return False
+        if cfg.confirm_episodes:
+            env = make_real_env(self.task.name, seed=cfg.seed + 20_000 + self.state["frames"])
+            res = evaluate_policy(env, self.actor, cfg.confirm_episodes, not cfg.eval_stochastic, cfg.eval_max_steps)
+            env.close()
+            score = res.mean
+            ev.update(confirmed_return=res.mean, confirmed_return_std=res.std, confirmed_episodes=cfg.confirm_episodes)
+        if score < cfg.target_return - band:
+            return False
+        ev["overshoot"] = bool(score > cfg.target_return + band)
+        return True
+
     def train(self) -> dict:
         """Train until ``total_frames`` or ``target_return``; returns the state (counters, eval history).
 
@@ -243,8 +272,7 @@ class OnlineSACTrainer:
                         for k, v in ev.items():
                             if k != "frames":
                                 self.logger.log_scalar(k, v, step=st["frames"])
-                    if cfg.target_return is not None and score >= cfg.target_return:
-                        st["reached_target"] = True
+                    st["reached_target"] = self._check_target(ev, score)
                     st["wall_clock_s"] += time.perf_counter() - t0
                     t0 = time.perf_counter()
                     self._save()
