@@ -252,7 +252,7 @@ def test_sac_evaluates_more_often_near_the_target(tmp_path):
     (100.0, 80.0, False, None),   # the confirmation falls below target − 15%: keep training
     (100.0, 90.0, True, False),   # inside the band
     (100.0, 130.0, True, True),   # above it: stop, flagged
-    (100.0, None, False, None),   # the evaluation itself is below target − 7.5%: no confirmation
+    (100.0, None, False, None),   # the evaluation itself is below target − 15%: no confirmation
 ])
 def test_sac_stopping_band_with_confirmation(tmp_path, monkeypatch, target, confirmed, stops, overshoot):
     from torchrl_mlirl.evaluation import EvalResult
@@ -268,7 +268,7 @@ def test_sac_stopping_band_with_confirmation(tmp_path, monkeypatch, target, conf
     cfg = OnlineSACConfig(target_return=target, confirm_episodes=7, num_cells=(8,))
     trainer = sac_mod.OnlineSACTrainer("hopper", cfg, tmp_path, logger=None)
     ev = {}
-    score = 95.0 if confirmed is not None else 92.0
+    score = 95.0 if confirmed is not None else 84.0
     assert trainer._check_target(ev, score) is stops
     assert calls == ([7] if confirmed is not None else [])
     if confirmed is not None:

@@ -106,11 +106,11 @@ class OnlineSACConfig:
     """Stop once the policy's return is confirmed close to this (see ``target_tolerance``; ``None``: train
     ``total_frames``)."""
     target_tolerance: float = 0.15
-    """Stopping band, as a fraction of ``|target_return|``. An evaluation that reaches ``target − tolerance/2``
-    triggers a confirmation with ``confirm_episodes`` more episodes; the run stops if their mean reaches
-    ``target − tolerance`` (a confirmed mean above ``target + tolerance`` stops it too, flagged ``overshoot``).
-    With 10 episodes alone hopper's estimate has a ±25% standard error, and stopping at the first estimate above
-    the target gave medium datasets at 128% and 139% of it."""
+    """Stopping band, as a fraction of ``|target_return|``. An evaluation that reaches ``target − tolerance``
+    triggers a confirmation with ``confirm_episodes`` more episodes; the run stops if their mean reaches it too
+    (a confirmed mean above ``target + tolerance`` stops it as well, flagged ``overshoot``). With 10 episodes
+    alone hopper's estimate has a ±25% standard error, and stopping at the first estimate above the target gave
+    medium datasets at 128% and 139% of it: hopper's return can jump from 950 to 1300 within 3k steps."""
     confirm_episodes: int = 50
     """Episodes of the confirmation evaluation (``0``: stop on the evaluation itself)."""
     seed: int = 0
@@ -213,7 +213,7 @@ class OnlineSACTrainer:
         if cfg.target_return is None:
             return False
         band = cfg.target_tolerance * abs(cfg.target_return)
-        if score < cfg.target_return - band / 2:
+        if score < cfg.target_return - band:
             return False
         if cfg.confirm_episodes:
             env = make_real_env(self.task.name, seed=cfg.seed + 20_000 + self.state["frames"])
