@@ -268,11 +268,11 @@ class OnlineSACTrainer:
                             and score >= cfg.near_target * cfg.target_return)
                     next_eval = st["frames"] + (cfg.eval_every_near_target if near else cfg.eval_every)
                     bar.set_postfix(ret=f"{score:.0f}", target=cfg.target_return)
+                    st["reached_target"] = self._check_target(ev, score)
                     if self.logger is not None:
                         for k, v in ev.items():
-                            if k != "frames":
+                            if k not in ("frames", "overshoot"):
                                 self.logger.log_scalar(k, v, step=st["frames"])
-                    st["reached_target"] = self._check_target(ev, score)
                     st["wall_clock_s"] += time.perf_counter() - t0
                     t0 = time.perf_counter()
                     self._save()
