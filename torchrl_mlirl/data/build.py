@@ -3,8 +3,8 @@
 D4RL's recipe (Fu et al. 2020), rebuilt here because nothing can be downloaded on this project's machines:
 
 - ``expert``: rollouts of the (stochastic) expert actor.
-- ``medium-replay``: the replay buffer of an online SAC run stopped when its evaluation return reaches a target
-  (default one third of the expert dataset's mean return).
+- ``medium-replay``: the replay buffer of an online SAC run stopped when its return is confirmed within ±15% of a
+  target (default one third of the expert dataset's mean return; 10 evaluation episodes, then 50 to confirm).
 - ``medium``: rollouts of that stochastic medium policy.
 - ``medium-expert``: ``medium`` ∪ ``expert``.
 - ``random``: a uniform-random policy.
@@ -80,7 +80,8 @@ class BuildConfig:
     random_size: int = 200_000
     """Transitions in the ``random`` dataset (D4RL: 1M)."""
     target_fraction: float = 1.0 / 3.0
-    """The SAC run stops when its evaluation return reaches this fraction of the expert dataset's mean return."""
+    """The SAC run stops when its return is confirmed close to this fraction of the expert dataset's mean return
+    (``sac.target_tolerance``, ``sac.confirm_episodes``)."""
     target_return: float | None = None
     """An explicit SAC target return (overrides ``target_fraction``)."""
     sac_total_frames: int = 1_000_000

@@ -1,7 +1,7 @@
 """Online SAC on the real MuJoCo env (TorchRL ``SACLoss`` + ``Collector``), used to build D4RL-style data.
 
-It trains until a deterministic-or-stochastic evaluation reaches ``target_return`` (D4RL's "medium" policy:
-one third of the expert's return), checkpointing the whole state (networks, targets, α, optimiser, replay
+It trains until its (stochastic, by default) return is confirmed within ``target_tolerance`` of
+``target_return`` (D4RL's "medium" policy: one third of the expert's return; see ``OnlineSACConfig``), checkpointing the whole state (networks, targets, α, optimiser, replay
 buffer, RNG, counters) atomically at every evaluation so that a killed run resumes.
 
 Example:
