@@ -347,9 +347,9 @@ def build_task(
                 atomic_save(trainer.actor.state_dict(), Path(manifest_dir) / f"{spec.name}_medium_policy.pt")
             last = st["history"][-1]
             if last.get("overshoot"):
-                warnings.warn(f"{spec.name}: the medium policy's confirmed return {last['confirmed_return']:.1f} is "
-                              f"above the target {target:.1f} + {100 * sac_cfg.target_tolerance:.0f}%: evaluate more "
-                              "often (--sac-eval-every-near-target) and rebuild", stacklevel=2)
+                warnings.warn(f"{spec.name}: the medium policy's confirmed return {last['confirmed_return']:.1f} "
+                              f"is above the target {target:.1f} + {100 * sac_cfg.target_tolerance:.0f}%: "
+                              "evaluate more often (--sac-eval-every-near-target) and rebuild", stacklevel=2)
             manifest["medium_policy"] = {"target_return": target, "expert_return": expert_ret, **last,
                                          "sac_frames": st["frames"], "sac_updates": st["updates"],
                                          "eval_history": st["history"]}

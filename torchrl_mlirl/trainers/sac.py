@@ -1,8 +1,9 @@
 """Online SAC on the real MuJoCo env (TorchRL ``SACLoss`` + ``Collector``), used to build D4RL-style data.
 
-It trains until its (stochastic, by default) return is confirmed within ``target_tolerance`` of
-``target_return`` (D4RL's "medium" policy: one third of the expert's return; see ``OnlineSACConfig``), checkpointing the whole state (networks, targets, α, optimiser, replay
-buffer, RNG, counters) atomically at every evaluation so that a killed run resumes.
+It trains until its (stochastic, by default) return is confirmed within ``target_tolerance`` of ``target_return``
+(D4RL's "medium" policy: one third of the expert's return; see ``OnlineSACConfig``), checkpointing the whole state
+(networks, targets, α, optimiser, replay buffer, RNG, counters) atomically at every evaluation so that a killed run
+resumes.
 
 Example:
     >>> import tempfile
@@ -217,10 +218,12 @@ class OnlineSACTrainer:
             return False
         if cfg.confirm_episodes:
             env = make_real_env(self.task.name, seed=cfg.seed + 20_000 + self.state["frames"])
-            res = evaluate_policy(env, self.actor, cfg.confirm_episodes, not cfg.eval_stochastic, cfg.eval_max_steps)
+            res = evaluate_policy(env, self.actor, cfg.confirm_episodes, deterministic=not cfg.eval_stochastic,
+                                  max_steps=cfg.eval_max_steps)
             env.close()
             score = res.mean
-            ev.update(confirmed_return=res.mean, confirmed_return_std=res.std, confirmed_episodes=cfg.confirm_episodes)
+            ev.update(confirmed_return=res.mean, confirmed_return_std=res.std,
+                      confirmed_episodes=cfg.confirm_episodes)
         if score < cfg.target_return - band:
             return False
         ev["overshoot"] = bool(score > cfg.target_return + band)
