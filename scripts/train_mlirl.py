@@ -45,7 +45,8 @@ def world_model_path(dataset_source: str, cfg, cache_root: Path) -> Path:
                       **({"reward_head": True} if reward_head else {}),
                       "hidden": list(cfg.model_hidden), "holdout": cfg.model_holdout_fraction,
                       "max_holdout": cfg.model_max_holdout, "epochs": cfg.model_max_epochs,
-                      "patience": cfg.model_patience, "seed": cfg.seed}, sort_keys=True)
+                      "patience": cfg.model_patience, "seed": cfg.seed,
+                      **({"bf16": True} if cfg.model_bf16 else {})}, sort_keys=True)
     digest = hashlib.sha1(key.encode()).hexdigest()[:10]
     tag = "-rew" if reward_head else ""
     return cache_root / "world_models" / f"{cfg.task}-{cfg.dataset}-E{cfg.num_members}{tag}-{digest}.pt"
@@ -63,6 +64,7 @@ def get_world_model(transitions, cfg, path: Path):
                           predict_reward=cfg.reward_source == "true")  # a reward head only for the oracle
     fit = FitConfig(holdout_fraction=cfg.model_holdout_fraction, max_holdout=cfg.model_max_holdout,
                     max_epochs=cfg.model_max_epochs, patience=cfg.model_patience, seed=cfg.seed,
+                    bf16=cfg.model_bf16,
                     checkpoint_path=str(path.with_suffix(".fit.pt")))
     report = wm.fit(transitions, fit)
     wm.save(path, report=json.dumps({"holdout_mse": report.holdout_mse, "elites": report.elites,

@@ -107,6 +107,19 @@ def test_non_finite_loss_stops_and_keeps_weights(hopper_random):
         assert torch.isfinite(v).all()
 
 
+def test_bf16_fit_matches_float32_quality_and_keeps_float32_state(hopper_random, fitted):
+    _, ref = fitted
+    torch.manual_seed(0)
+    model = small()
+    report = model.fit(hopper_random, FitConfig(max_epochs=25, progress=False, seed=0, bf16=True))
+    assert all(p.dtype == torch.float32 for p in model.parameters())
+    mean, logvar = model(hopper_random["observation"][:5], hopper_random["action"][:5])
+    assert mean.dtype == logvar.dtype == torch.float32
+    # same seed, split and batches as the float32 fixture: the same quality up to bf16 noise
+    assert max(report.holdout_mse) < 0.3 * report.target_variance
+    assert min(report.holdout_mse) < 1.5 * min(ref.holdout_mse), (report.holdout_mse, ref.holdout_mse)
+
+
 def test_resume_mid_fit_equals_uninterrupted(hopper_random, tmp_path):
     td = hopper_random[:1500]
     torch.manual_seed(1)

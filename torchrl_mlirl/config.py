@@ -45,6 +45,9 @@ class MLIRLConfig:
     """Epoch cap of the world-model fit."""
     model_patience: int = 5
     """Epochs without any member improving by > 1% before the fit stops."""
+    model_bf16: bool = False
+    """Fit the world model under bf16 autocast (``FitConfig.bf16``): 1.43× faster epochs on this project's AMX
+    CPUs with the same holdout MSE (``benchmarks/bf16_fit.md``); off by default to keep the reference numerics."""
     # ------------------------------------------------------------------ policy phase (model-based SAC)
     horizon: int = 5
     """Model rollout length h."""

@@ -78,6 +78,10 @@ class FitConfig:
     """Give each member its own resample (with replacement) of the train split."""
     seed: int = 0
     """Seed of the split, the bootstrap and the minibatch order."""
+    bf16: bool = False
+    """Run the training forward/backward under ``torch.autocast("cpu", torch.bfloat16)`` (weights, Adam, the loss
+    and the holdout MSE stay float32). Worth it on CPUs with AMX/AVX512-BF16, where the 7×256 step is ~1.5× faster;
+    see ``benchmarks/THROUGHPUT.md`` for the speed and the fit quality it gives."""
     checkpoint_path: str | None = None
     """If set, the fit state is saved there after every epoch and a later ``fit`` resumes from it."""
     progress: bool = True
@@ -184,7 +188,8 @@ class GaussianEnsemble(nn.Module):
         h = self._features(obs, action)
         for layer in self.layers:
             h = self.activation(layer(h))
-        return self.mean_head(h), self._bound_logvar(self.logvar_head(h))
+        # float32 heads' outputs: under bf16 autocast the bounds and the loss still run in full precision
+        return self.mean_head(h).float(), self._bound_logvar(self.logvar_head(h).float())
 
     def _bound_logvar(self, logvar: torch.Tensor) -> torch.Tensor:
         hi, lo = self.max_logvar, self.min_logvar  # [out_dim], shared by the members
@@ -365,7 +370,8 @@ class GaussianEnsemble(nn.Module):
                 losses = []
                 for i in range(0, n_train, cfg.batch_size):
                     idx = shuffled[:, i : i + cfg.batch_size]
-                    loss = self.nll_loss(obs[idx], act[idx], y[idx])
+                    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.bf16):
+                        loss = self.nll_loss(obs[idx], act[idx], y[idx])
                     if not torch.isfinite(loss):
                         self._load_member_state(best_state, torch.ones(E, dtype=torch.bool))
                         raise FloatingPointError(
