@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
+import tempfile
 import time
 from pathlib import Path
 
@@ -44,18 +45,17 @@ def main(argv=None) -> int:
         torch.manual_seed(0)
         runs[name] = {"model": GaussianEnsemble(spec.obs_dim, spec.act_dim, a.members, min(5, a.members)),
                       "epoch_s": [], "holdout_mse": []}
-    for epoch in range(1, a.epochs + 1):  # alternate: one epoch of each, resumed from its fit checkpoint
-        for name, r in runs.items():
-            cfg = FitConfig(max_epochs=epoch, patience=10**9, bf16=name == "bf16", progress=False,
-                            checkpoint_path=f"/tmp/bf16_fit_{name}.pt", seed=0)
-            t = time.perf_counter()
-            rep = r["model"].fit(td, cfg)
-            r["epoch_s"].append(time.perf_counter() - t)
-            r["holdout_mse"].append(rep.history[-1]["holdout_mse"])
-        print(epoch, {n: (round(r["epoch_s"][-1], 1), round(statistics.mean(r["holdout_mse"][-1]), 4))
-                      for n, r in runs.items()}, flush=True)
-    for name in runs:
-        Path(f"/tmp/bf16_fit_{name}.pt").unlink(missing_ok=True)
+    with tempfile.TemporaryDirectory() as ckdir:
+        for epoch in range(1, a.epochs + 1):  # alternate: one epoch of each, resumed from its fit checkpoint
+            for name, r in runs.items():
+                cfg = FitConfig(max_epochs=epoch, patience=10**9, bf16=name == "bf16", progress=False,
+                                checkpoint_path=f"{ckdir}/{name}.pt", seed=0)
+                t = time.perf_counter()
+                rep = r["model"].fit(td, cfg)
+                r["epoch_s"].append(time.perf_counter() - t)
+                r["holdout_mse"].append(rep.history[-1]["holdout_mse"])
+            print(epoch, {n: (round(r["epoch_s"][-1], 1), round(statistics.mean(r["holdout_mse"][-1]), 4))
+                          for n, r in runs.items()}, flush=True)
     out = {"task": a.task, "dataset": a.dataset, "size": a.size, "members": a.members, "threads": a.threads,
            "epochs": a.epochs, "cpu_bf16": "amx_bf16" in Path("/proc/cpuinfo").read_text()}
     for name, r in runs.items():

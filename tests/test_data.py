@@ -50,6 +50,7 @@ def test_builder_end_to_end_and_rerun_skips(experts_dir, tmp_path):
     os.remove(cache / "hopper" / "manifest.json")
     m3 = build_task("hopper", experts_dir, cache, tiny_build_config())
     assert m3["datasets"] == m["datasets"]
+    assert all(m3["stages"][s] == m["stages"][s] for s in ("random", "expert", "medium", "medium-expert"))
 
 
 def test_builder_rebuilds_medium_from_the_saved_policy_without_sac(experts_dir, tmp_path):

@@ -281,11 +281,20 @@ def build_task(
     for name in DATASET_TYPES:  # datasets on disk whose record the manifest lost (e.g. it was deleted)
         if dataset_exists(root / name) and name not in manifest["datasets"]:
             info = _read_json(root / name / "info.json")
-            manifest["datasets"][name] = {k: v for k, v in info.items() if k != "episodes"}
+            manifest["datasets"][name] = {k: v for k, v in info.items() if k not in ("episodes", "wall_clock_s")}
+            if "wall_clock_s" in info:
+                manifest["stages"].setdefault(name, {"wall_clock_s": info["wall_clock_s"]})
+
+    def finish_stage(name: str, td: TensorDict, info: dict, eps: list[dict], t0: float) -> None:
+        """Write the dataset (its info.json also keeps the stage's wall-clock) and record it in the manifest."""
+        wall = time.perf_counter() - t0
+        write_dataset(td, root / name, {**info, "episodes": eps, "wall_clock_s": wall})
+        manifest["datasets"][name] = info
+        manifest["stages"][name] = {"wall_clock_s": wall}
+        save_manifest()
 
     def rollout_stage(name: str, act, size: int, extra: dict | None = None):
-        path = root / name
-        if dataset_exists(path):
+        if dataset_exists(root / name):
             return
         t0 = time.perf_counter()
         seed = DATASET_SEED_BASE + _SEED_OFFSETS[name] + cfg.seed * 100_000
@@ -293,10 +302,7 @@ def build_task(
         td, eps = collect_transitions(spec.env_id, act, size, seed, desc=f"{spec.name} {name}")
         info = {"task": spec.name, "dataset": name, "size": size, "env_seed_start": seed,
                 **episode_stats(eps), **(extra or {})}
-        write_dataset(td, path, {**info, "episodes": eps})
-        manifest["datasets"][name] = info
-        manifest["stages"][name] = {"wall_clock_s": time.perf_counter() - t0}
-        save_manifest()
+        finish_stage(name, td, info, eps, t0)
 
     need = set(cfg.stages)
     if "medium-expert" in need:
@@ -342,9 +348,10 @@ def build_task(
                     f"SAC on {spec.env_id} did not reach {target:.1f} in {st['frames']} steps; raise "
                     f"sac_total_frames and rerun (it resumes from {sac_dir / 'checkpoint.pt'})"
                 )
-            atomic_save(trainer.actor.state_dict(), sac_dir / "medium_policy.pt")
+            weights = trainer.actor.state_dict()
+            atomic_save(weights, sac_dir / "medium_policy.pt")
             if manifest_dir is not None:
-                atomic_save(trainer.actor.state_dict(), Path(manifest_dir) / f"{spec.name}_medium_policy.pt")
+                atomic_save(weights, Path(manifest_dir) / f"{spec.name}_medium_policy.pt")
             last = st["history"][-1]
             if last.get("overshoot"):
                 warnings.warn(f"{spec.name}: the medium policy's confirmed return {last['confirmed_return']:.1f} "
@@ -374,9 +381,7 @@ def build_task(
         eps = _episodes_from(td)
         info = {"task": spec.name, "dataset": "medium-expert", "size": td.shape[0], "policy": "medium ∪ expert",
                 **episode_stats(eps)}
-        write_dataset(td, root / "medium-expert", {**info, "episodes": eps})
-        manifest["datasets"]["medium-expert"] = info
-        manifest["stages"]["medium-expert"] = {"wall_clock_s": time.perf_counter() - t0}
+        finish_stage("medium-expert", td, info, eps, t0)
     save_manifest()
     return manifest
 
