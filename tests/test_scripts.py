@@ -211,6 +211,33 @@ def torch_equal(a, b) -> bool:
     return torch.equal(a, b)
 
 
+def kill_processes_mentioning(marker: str) -> None:
+    """SIGKILL every process whose command line contains ``marker``, and wait until they are gone."""
+    import signal
+    import time
+
+    def matching() -> list[int]:
+        pids = []
+        for d in Path("/proc").iterdir():
+            if d.name.isdigit() and int(d.name) != os.getpid():
+                try:
+                    if marker.encode() in (d / "cmdline").read_bytes():
+                        pids.append(int(d.name))
+                except OSError:
+                    pass  # it ended meanwhile
+        return pids
+
+    deadline = time.time() + 30
+    while (pids := matching()) and time.time() < deadline:
+        for pid in pids:
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+        time.sleep(0.2)
+    assert not matching(), f"processes for {marker} survived SIGKILL"
+
+
 @pytest.mark.parametrize("backend", ["local", "ray"])
 def test_benchmark_killed_mid_cell_resumes(backend, hopper_random, tmp_path):
     if backend == "ray":
@@ -228,9 +255,11 @@ def test_benchmark_killed_mid_cell_resumes(backend, hopper_random, tmp_path):
     while not ckpt.exists() and time.time() < deadline and proc.poll() is None:
         time.sleep(0.5)
     assert ckpt.exists(), "the cell never wrote a checkpoint"
-    os.killpg(proc.pid, signal.SIGKILL)  # the harness and everything in its session
+    # the machine dies: the harness, everything in its session and the cell itself. A Ray worker is not in the
+    # harness's session and outlives it by seconds, in which a fast machine finished all 40 iterations.
+    os.killpg(proc.pid, signal.SIGKILL)
+    kill_processes_mentioning(str(tmp_path / "runs"))
     proc.wait()
-    time.sleep(3)  # the cell got SIGTERM from its parent's death
     from torchrl_mlirl.checkpoint import safe_load
 
     killed_at = safe_load(ckpt)["state"]["iteration"]
