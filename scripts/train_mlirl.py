@@ -40,19 +40,30 @@ def parse_overrides(items: list[str]) -> dict:
 
 def world_model_path(dataset_source: str, cfg, cache_root: Path) -> Path:
     """A cache file per (dataset, architecture, fit settings, seed)."""
+    return _world_model_file(dataset_source, cfg, cache_root, stopping=True, suffix=".pt")
+
+
+def fit_state_path(dataset_source: str, cfg, cache_root: Path) -> Path:
+    """The fit's per-epoch checkpoint. Keyed without the stopping rule (``model_max_epochs``, ``model_patience``),
+    which does not change the fit's trajectory: a fit started with one cap can be stopped earlier or continued
+    later by rerunning with another, without refitting."""
+    return _world_model_file(dataset_source, cfg, cache_root, stopping=False, suffix=".fit.pt")
+
+
+def _world_model_file(dataset_source: str, cfg, cache_root: Path, stopping: bool, suffix: str) -> Path:
     reward_head = cfg.reward_source == "true"
-    key = json.dumps({"dataset": dataset_source, "members": cfg.num_members, "elites": cfg.num_elites,
-                      **({"reward_head": True} if reward_head else {}),
-                      "hidden": list(cfg.model_hidden), "holdout": cfg.model_holdout_fraction,
-                      "max_holdout": cfg.model_max_holdout, "epochs": cfg.model_max_epochs,
-                      "patience": cfg.model_patience, "seed": cfg.seed,
-                      **({"bf16": True} if cfg.model_bf16 else {})}, sort_keys=True)
-    digest = hashlib.sha1(key.encode()).hexdigest()[:10]
+    key = {"dataset": dataset_source, "members": cfg.num_members, "elites": cfg.num_elites,
+           **({"reward_head": True} if reward_head else {}),
+           "hidden": list(cfg.model_hidden), "holdout": cfg.model_holdout_fraction,
+           "max_holdout": cfg.model_max_holdout, "seed": cfg.seed, **({"bf16": True} if cfg.model_bf16 else {})}
+    if stopping:
+        key.update(epochs=cfg.model_max_epochs, patience=cfg.model_patience)
+    digest = hashlib.sha1(json.dumps(key, sort_keys=True).encode()).hexdigest()[:10]
     tag = "-rew" if reward_head else ""
-    return cache_root / "world_models" / f"{cfg.task}-{cfg.dataset}-E{cfg.num_members}{tag}-{digest}.pt"
+    return cache_root / "world_models" / f"{cfg.task}-{cfg.dataset}-E{cfg.num_members}{tag}-{digest}{suffix}"
 
 
-def get_world_model(transitions, cfg, path: Path):
+def get_world_model(transitions, cfg, path: Path, fit_path: Path):
     from torchrl_mlirl.modules import FitConfig, GaussianEnsemble
     from torchrl_mlirl.tasks import get_task
 
@@ -65,7 +76,7 @@ def get_world_model(transitions, cfg, path: Path):
     fit = FitConfig(holdout_fraction=cfg.model_holdout_fraction, max_holdout=cfg.model_max_holdout,
                     max_epochs=cfg.model_max_epochs, patience=cfg.model_patience, seed=cfg.seed,
                     bf16=cfg.model_bf16,
-                    checkpoint_path=str(path.with_suffix(".fit.pt")))
+                    checkpoint_path=str(fit_path))
     report = wm.fit(transitions, fit)
     wm.save(path, report=json.dumps({"holdout_mse": report.holdout_mse, "elites": report.elites,
                                      "epochs": report.epochs, "target_variance": report.target_variance,
@@ -152,7 +163,8 @@ def main(argv=None) -> int:
         cfg = load_config(a.task, a.dataset_type, overrides={"seed": a.seed, **overrides}, path=a.config)
         source, transitions = load_dataset(a, cfg.task)
         cache_root = Path(source).parent if Path(source).exists() else default_cache_dir()  # next to local data
-        wm = get_world_model(transitions, cfg, world_model_path(source, cfg, cache_root))
+        wm = get_world_model(transitions, cfg, world_model_path(source, cfg, cache_root),
+                             fit_state_path(source, cfg, cache_root))
         trainer = MLIRLTrainer(cfg, transitions, demos, wm, workdir, eval_expert=eval_expert)
         summary = trainer.train()
         trainer.close()

@@ -137,6 +137,8 @@ def test_resume_mid_fit_equals_uninterrupted(hopper_random, tmp_path):
     assert r_res.holdout_mse == pytest.approx(r_ref.holdout_mse, rel=1e-6)
     for k, v in ref.state_dict().items():
         assert torch.allclose(v, resumed.state_dict()[k], atol=1e-6), k
+    with pytest.raises(ValueError, match="past max_epochs=3"):  # a 4-epoch state is not a 3-epoch fit
+        small().fit(td, FitConfig(max_epochs=3, patience=100, progress=False, seed=2, checkpoint_path=ck))
 
 
 def test_early_stopping_on_plateau(hopper_random):

@@ -36,6 +36,17 @@ def test_train_mlirl_on_local_data_caches_world_model(hopper_random, tmp_path, c
     # a second run (another seed's workdir) reuses the cached world model
     assert train_mlirl.main(args[:-len(TINY) - 1] + ["--workdir", str(tmp_path / "run2"), "--set", *TINY]) == 0
     assert "reusing" in capsys.readouterr().out
+    # a higher epoch cap continues the cached fit (its per-epoch state is keyed without the stopping rule)
+    from torchrl_mlirl.checkpoint import safe_load
+
+    (fit_state,) = (tmp_path / "data" / "hopper" / "world_models").glob("*.fit.pt")
+    first = safe_load(fit_state)["history"]
+    assert len(first) == 2
+    more = [*TINY, "model_max_epochs=3"]  # the later value wins
+    assert train_mlirl.main(args[:-len(TINY) - 1] + ["--workdir", str(tmp_path / "run3"), "--set", *more]) == 0
+    assert "reusing" not in capsys.readouterr().out
+    assert len(list((tmp_path / "data" / "hopper" / "world_models").glob("*.fit.pt"))) == 1
+    assert safe_load(fit_state)["history"][:2] == first and len(safe_load(fit_state)["history"]) == 3
 
 
 def test_train_mlirl_needs_demos(hopper_random, tmp_path):

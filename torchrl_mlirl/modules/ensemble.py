@@ -353,6 +353,10 @@ class GaussianEnsemble(nn.Module):
             best_state = self._member_state()
             epoch, since_update, history, prior_time = 0, 0, [], 0.0
         else:
+            if ck["epoch"] > cfg.max_epochs:
+                raise ValueError(f"fit checkpoint {cfg.checkpoint_path} is at epoch {ck['epoch']}, past max_epochs="
+                                 f"{cfg.max_epochs}: its weights are not those of a {cfg.max_epochs}-epoch fit; "
+                                 "delete it to refit, or raise max_epochs")
             self.load_state_dict(ck["model"])
             opt.load_state_dict(ck["optimizer"])
             hold_idx, train_idx, boot = ck["hold_idx"], ck["train_idx"], ck["boot"]
