@@ -12,7 +12,8 @@ ROOT = Path(__file__).resolve().parents[1]
 def run(task, method, seed, final, best, demos=5):
     return {"task": task, "dataset": "medium-expert", "method": method, "num_demos": demos, "seed": seed,
             "final_return": final, "best_return": best, "demonstrator_return": 1000.0,
-            "percent_of_demonstrator": final / 10, "d4rl_normalized": final / 11, "reward_pearson": None}
+            "percent_of_demonstrator": final / 10, "d4rl_normalized": final / 11, "reward_pearson": None,
+            "last_k_mean": final - 100}
 
 
 def test_aggregate_means_over_seeds():
@@ -23,6 +24,7 @@ def test_aggregate_means_over_seeds():
     assert m["num_seeds"] == 2 and m["seeds"] == [0, 1]
     assert m["final_mean"] == pytest.approx(700) and m["final_std"] == pytest.approx(100)
     assert m["percent_mean"] == pytest.approx(70) and m["best_percent_mean"] == pytest.approx(92.5)
+    assert m["last3_percent_mean"] == pytest.approx(60)
     assert by[("bc", 1)]["pearson_mean"] is None
 
 
@@ -38,5 +40,5 @@ def test_script_writes_table_and_charts(tmp_path):
     assert len(load_summaries(res)) == 2
     assert aggregate_results.main(["--results", str(res), "--out", str(tmp_path / "RESULTS.md")]) == 0
     md = (tmp_path / "RESULTS.md").read_text()
-    assert "| hopper | medium-expert | mlirl | 5 | 1 (0) | 800.0 ± 0.0 | 80.0 ± 0.0 |" in md
+    assert "| hopper | medium-expert | mlirl | 5 | 1 (0) | 800.0 ± 0.0 | 80.0 ± 0.0 | 70.0 | 90.0 |" in md
     assert (tmp_path / "bars_hopper.png").exists() and (tmp_path / "bars_walker2d.png").exists()

@@ -1,7 +1,7 @@
 """Aggregating run summaries (``benchmarks/results/*.json``) into ``RESULTS.md`` and per-task bar charts.
 
 Every number in the table comes from the JSON files: per cell (task × dataset × method × demos), mean ± std over
-seeds of the final evaluation (and of the best one, stated separately), as % of the demonstrator's return and
+seeds of the final evaluation (the best one and the mean of the last three stated separately), as % of the demonstrator's return and
 D4RL-normalised.
 
 Example:
@@ -56,6 +56,8 @@ def aggregate(summaries: list[dict]) -> list[dict]:
             row[f"{name}_mean"], row[f"{name}_std"] = _stat([r.get(field) for r in runs])
         row["best_percent_mean"], _ = _stat([100 * r["best_return"] / r["demonstrator_return"]
                                              for r in runs if r.get("best_return") is not None])
+        row["last3_percent_mean"], _ = _stat([100 * r["last_k_mean"] / r["demonstrator_return"]
+                                              for r in runs if r.get("last_k_mean") is not None])
         rows.append(row)
     return rows
 
@@ -67,17 +69,18 @@ def _fmt(m, s, digits=1) -> str:
 def results_markdown(rows: list[dict], command: str) -> str:
     lines = ["# Results", "", "Generated from `benchmarks/results/*.json` by", "", f"    {command}", "",
              "Mean ± std over seeds of the **last** evaluation (deterministic policy, real MuJoCo env); the best "
-             "evaluation is given separately. % is of the demonstrator's return (the mean return of the run's own "
-             "demos); D4RL-normalised uses D4RL's random/expert references.", "",
+             "evaluation and the mean of the last three (a steadier figure where returns swing between evaluations) are "
+             "given separately. % is of the demonstrator's return (the mean return of the run's own demos); "
+             "D4RL-normalised uses D4RL's random/expert references.", "",
              "| task | dataset | method | demos | seeds | final return | % of demonstrator (last) | "
-             "% (best) | D4RL-normalised | reward Pearson |", "|---|---|---|---|---|---|---|---|---|---|"]
+             "% (last 3) | % (best) | D4RL-normalised | reward Pearson |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     if not rows:
-        lines.append("| (no run summaries yet) | | | | | | | | | |")
+        lines.append("| (no run summaries yet) | | | | | | | | | | |")
     for r in rows:
-        best = "–" if r["best_percent_mean"] is None else f"{r['best_percent_mean']:.1f}"
+        best, last3 = ("–" if r[k] is None else f"{r[k]:.1f}" for k in ("best_percent_mean", "last3_percent_mean"))
         lines.append(f"| {r['task']} | {r['dataset']} | {r['method']} | {r['num_demos']} | {r['num_seeds']} "
                      f"({', '.join(map(str, r['seeds']))}) | {_fmt(r['final_mean'], r['final_std'])} | "
-                     f"{_fmt(r['percent_mean'], r['percent_std'])} | {best} | {_fmt(r['d4rl_mean'], r['d4rl_std'])} | "
+                     f"{_fmt(r['percent_mean'], r['percent_std'])} | {last3} | {best} | {_fmt(r['d4rl_mean'], r['d4rl_std'])} | "
                      f"{_fmt(r['pearson_mean'], r['pearson_std'], 2)} |")
     return "\n".join(lines) + "\n"
 
