@@ -1,8 +1,8 @@
 """Aggregating run summaries (``benchmarks/results/*.json``) into ``RESULTS.md`` and per-task bar charts.
 
 Every number in the table comes from the JSON files: per cell (task × dataset × method × demos), mean ± std over
-seeds of the final evaluation (the best one and the mean of the last three stated separately), as % of the demonstrator's return and
-D4RL-normalised.
+seeds of the final evaluation (the best one and the mean of the last three stated separately), as % of the
+demonstrator's return and D4RL-normalised.
 
 Example:
     >>> from torchrl_mlirl.results import aggregate
@@ -54,10 +54,8 @@ def aggregate(summaries: list[dict]) -> list[dict]:
         for name, field in (("final", "final_return"), ("best", "best_return"), ("percent", "percent_of_demonstrator"),
                             ("d4rl", "d4rl_normalized"), ("pearson", "reward_pearson")):
             row[f"{name}_mean"], row[f"{name}_std"] = _stat([r.get(field) for r in runs])
-        row["best_percent_mean"], _ = _stat([100 * r["best_return"] / r["demonstrator_return"]
-                                             for r in runs if r.get("best_return") is not None])
-        row["last3_percent_mean"], _ = _stat([100 * r["last_k_mean"] / r["demonstrator_return"]
-                                              for r in runs if r.get("last_k_mean") is not None])
+        for name, field in (("best_percent_mean", "best_return"), ("last3_percent_mean", "last_k_mean")):
+            row[name], _ = _stat([100 * r[field] / r["demonstrator_return"] for r in runs if r.get(field) is not None])
         rows.append(row)
     return rows
 
@@ -69,19 +67,19 @@ def _fmt(m, s, digits=1) -> str:
 def results_markdown(rows: list[dict], command: str) -> str:
     lines = ["# Results", "", "Generated from `benchmarks/results/*.json` by", "", f"    {command}", "",
              "Mean ± std over seeds of the **last** evaluation (deterministic policy, real MuJoCo env); the best "
-             "evaluation and the mean of the last three (a steadier figure where returns swing between evaluations) are "
-             "given separately. % is of the demonstrator's return (the mean return of the run's own demos); "
-             "D4RL-normalised uses D4RL's random/expert references.", "",
+             "evaluation and the mean of the last three (a steadier figure where returns swing between "
+             "evaluations) are given separately. % is of the demonstrator's return (the mean return of the run's "
+             "own demos); D4RL-normalised uses D4RL's random/expert references.", "",
              "| task | dataset | method | demos | seeds | final return | % of demonstrator (last) | "
-             "% (last 3) | % (best) | D4RL-normalised | reward Pearson |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "% (last 3) | % (best) | D4RL-normalised | reward Pearson |", "|" + "---|" * 11]
     if not rows:
         lines.append("| (no run summaries yet) | | | | | | | | | | |")
     for r in rows:
         best, last3 = ("–" if r[k] is None else f"{r[k]:.1f}" for k in ("best_percent_mean", "last3_percent_mean"))
         lines.append(f"| {r['task']} | {r['dataset']} | {r['method']} | {r['num_demos']} | {r['num_seeds']} "
                      f"({', '.join(map(str, r['seeds']))}) | {_fmt(r['final_mean'], r['final_std'])} | "
-                     f"{_fmt(r['percent_mean'], r['percent_std'])} | {last3} | {best} | {_fmt(r['d4rl_mean'], r['d4rl_std'])} | "
-                     f"{_fmt(r['pearson_mean'], r['pearson_std'], 2)} |")
+                     f"{_fmt(r['percent_mean'], r['percent_std'])} | {last3} | {best} | "
+                     f"{_fmt(r['d4rl_mean'], r['d4rl_std'])} | {_fmt(r['pearson_mean'], r['pearson_std'], 2)} |")
     return "\n".join(lines) + "\n"
 
 
