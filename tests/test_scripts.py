@@ -115,12 +115,25 @@ def test_train_mlirl_oracle_method(hopper_random, tmp_path):
     s = json.loads((tmp_path / "res" / "hopper-medium-oracle-d2-s0.json").read_text())
     assert s["method"] == "oracle" and s["uses_true_reward"] is True
     assert list((tmp_path / "hopper" / "world_models").glob("*-rew-*.pt"))
+    # the policy re-scored from the checkpoint is the trained one: same env seed as the final evaluation, same return
+    assert_rescored_equals_final(tmp_path / "run", s, seed=7_000_000 + s["iterations"])
+
+
+def assert_rescored_equals_final(run, summary, seed):
+    import evaluate_policy
+
+    assert evaluate_policy.main([str(run), "--episodes", "1", "--seed", str(seed)]) == 0
+    ev = json.loads((run / f"eval_1ep_s{seed}.json").read_text())
+    assert ev["return_mean"] == pytest.approx(summary["final_return"], rel=1e-6)
+    assert ev["percent_of_demonstrator"] == pytest.approx(summary["percent_of_demonstrator"], rel=1e-6)
 
 
 def test_train_mlirl_bc_method(hopper_random, tmp_path):
     import train_mlirl
 
+    from torchrl_mlirl.checkpoint import atomic_save
     from torchrl_mlirl.data import ExpertDemos
+    from torchrl_mlirl.evaluation import load_actor
 
     ExpertDemos.from_transitions(hopper_random[3000:], num_trajectories=2).save(tmp_path / "demos.pt")
     args = ["--task", "hopper", "--method", "bc", "--demos", str(tmp_path / "demos.pt"), "--num-demos", "1",
@@ -129,6 +142,10 @@ def test_train_mlirl_bc_method(hopper_random, tmp_path):
                              "num_cells=[16,16]"]) == 0
     s = json.loads((tmp_path / "res" / "hopper-medium-expert-bc-d1-s0.json").read_text())
     assert s["method"] == "bc" and s["num_demos"] == 1 and s["gradient_steps"] == 10
+    assert_rescored_equals_final(tmp_path / "run", s, seed=7_000_000 + s["gradient_steps"])
+    atomic_save({"config": {"task": "hopper"}}, tmp_path / "other.pt")
+    with pytest.raises(ValueError, match="no loss state"):
+        load_actor(tmp_path / "other.pt")
     with pytest.raises(SystemExit, match="BCConfig"):
         train_mlirl.main([*args, "--set", "horizon=3"])
 

@@ -8,11 +8,18 @@ Example:
     >>> res = evaluate_policy(env, make_sac_actor(11, 3), num_episodes=2, max_steps=50)
     >>> len(res.returns)
     2
+
+A trained run's policy is scored again, e.g. with more episodes, by ``load_actor(run_folder)`` (the
+``scripts/evaluate_policy.py`` command).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+
+import json
+import os
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -87,3 +94,45 @@ def run_summary(task: str, dataset: str, method: str, seed: int, demos, history:
     out.update(fields)
     out["curve"] = history
     return out
+
+
+def load_actor(run: str | os.PathLike, task: str | None = None):
+    """The deterministic-evaluation actor of a finished or running run, and its config.
+
+    ``run`` is a run folder (``checkpoint.pt``, and ``summary.json`` for runs whose checkpoint has no config) or a
+    checkpoint file of any trainer here (ML-IRL, oracle, transfer, BC, IQ-Learn, ValueDICE): their loss modules all
+    keep the actor's parameters under ``actor_network_params``. The task comes from the run's config unless given.
+    Returns ``(actor, config)``; the actor maps ``observation [*B, obs_dim]`` to ``action [*B, act_dim]``.
+    """
+    from .checkpoint import safe_load
+    from .modules import make_sac_actor
+    from .tasks import get_task
+
+    path = Path(run)
+    ckpt = path / "checkpoint.pt" if path.is_dir() else path
+    if not ckpt.exists():
+        raise FileNotFoundError(f"no checkpoint at {ckpt}")
+    ck = safe_load(ckpt)
+    config = ck.get("config")
+    if config is None and (ckpt.parent / "summary.json").exists():
+        config = json.loads((ckpt.parent / "summary.json").read_text()).get("config")
+    config = dict(config or {})
+    if task is not None:
+        config["task"] = task
+    if "task" not in config:
+        raise ValueError(f"{ckpt}: the run's config (checkpoint or summary.json) is missing; pass task=")
+    loss_state = ck.get("sac_loss", ck.get("loss"))
+    if loss_state is None:
+        raise ValueError(f"{ckpt} holds no loss state ('sac_loss' or 'loss'): not a checkpoint of this library")
+    prefix = "actor_network_params."
+    weights = {k[len(prefix):]: v for k, v in loss_state.items() if k.startswith(prefix)}
+    if not weights:
+        raise ValueError(f"{ckpt}: no actor parameters (keys {prefix}*) in its loss state")
+    spec = get_task(config["task"])
+    actor = make_sac_actor(spec.obs_dim, spec.act_dim, tuple(config.get("num_cells", (256, 256, 256))))
+    try:
+        actor.load_state_dict(weights)
+    except RuntimeError as e:
+        raise ValueError(f"{ckpt}: its actor does not match task {spec.name!r} "
+                         f"(obs {spec.obs_dim}, act {spec.act_dim}) and num_cells {config.get('num_cells')}: {e}") from None
+    return actor.eval(), config
