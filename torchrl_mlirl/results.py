@@ -25,11 +25,17 @@ KEY = ("task", "dataset", "method", "num_demos")
 
 
 def load_summaries(folder: str | Path) -> list[dict]:
-    """Every run summary in ``folder`` (files with the summary fields; others, e.g. quickstart.json, skipped)."""
+    """Every run summary in ``folder`` (files with the summary fields; others, e.g. quickstart.json, skipped).
+
+    A summary ``<cell>.json`` with a ``<cell>.eval.json`` beside it (``scripts/evaluate_policy.py --out``: the final
+    policy re-scored on fresh seeds, usually with more episodes) gets that under ``"rescored"``."""
     out = []
     for f in sorted(Path(folder).glob("*.json")):
         d = json.loads(f.read_text())
         if all(k in d for k in (*KEY, "seed", "final_return")):
+            rescored = f.with_suffix(".eval.json")
+            if rescored.exists():
+                d["rescored"] = json.loads(rescored.read_text())
             out.append(d)
     return out
 
@@ -56,6 +62,9 @@ def aggregate(summaries: list[dict]) -> list[dict]:
             row[f"{name}_mean"], row[f"{name}_std"] = _stat([r.get(field) for r in runs])
         for name, field in (("best_percent_mean", "best_return"), ("last3_percent_mean", "last_k_mean")):
             row[name], _ = _stat([100 * r[field] / r["demonstrator_return"] for r in runs if r.get(field) is not None])
+        rescored = [(r["rescored"], r["demonstrator_return"]) for r in runs if "rescored" in r]
+        row["rescored_percent_mean"], _ = _stat([100 * e["return_mean"] / demo for e, demo in rescored])
+        row["rescored_episodes"] = sorted({e["num_episodes"] for e, _ in rescored})
         rows.append(row)
     return rows
 
@@ -69,16 +78,22 @@ def results_markdown(rows: list[dict], command: str) -> str:
              "Mean ± std over seeds of the **last** evaluation (deterministic policy, real MuJoCo env); the best "
              "evaluation and the mean of the last three (a steadier figure where returns swing between "
              "evaluations) are given separately. % is of the demonstrator's return (the mean return of the run's "
-             "own demos); D4RL-normalised uses D4RL's random/expert references.", "",
+             "own demos); D4RL-normalised uses D4RL's random/expert references. '% (final policy, re-scored)': "
+             "the last checkpoint's policy scored again on fresh seeds (`scripts/evaluate_policy.py`; episodes in "
+             "brackets), where that was done.", "",
              "| task | dataset | method | demos | seeds | final return | % of demonstrator (last) | "
-             "% (last 3) | % (best) | D4RL-normalised | reward Pearson |", "|" + "---|" * 11]
+             "% (last 3) | % (best) | % (final policy, re-scored) | D4RL-normalised | reward Pearson |",
+             "|" + "---|" * 12]
     if not rows:
-        lines.append("| (no run summaries yet) | | | | | | | | | | |")
+        lines.append("| (no run summaries yet) |" + " |" * 11)
     for r in rows:
-        best, last3 = ("–" if r[k] is None else f"{r[k]:.1f}" for k in ("best_percent_mean", "last3_percent_mean"))
+        best, last3, rescored = ("–" if r[k] is None else f"{r[k]:.1f}"
+                                 for k in ("best_percent_mean", "last3_percent_mean", "rescored_percent_mean"))
+        if r["rescored_episodes"]:
+            rescored += f" ({'/'.join(map(str, r['rescored_episodes']))} ep.)"
         lines.append(f"| {r['task']} | {r['dataset']} | {r['method']} | {r['num_demos']} | {r['num_seeds']} "
                      f"({', '.join(map(str, r['seeds']))}) | {_fmt(r['final_mean'], r['final_std'])} | "
-                     f"{_fmt(r['percent_mean'], r['percent_std'])} | {last3} | {best} | "
+                     f"{_fmt(r['percent_mean'], r['percent_std'])} | {last3} | {best} | {rescored} | "
                      f"{_fmt(r['d4rl_mean'], r['d4rl_std'])} | {_fmt(r['pearson_mean'], r['pearson_std'], 2)} |")
     return "\n".join(lines) + "\n"
 
