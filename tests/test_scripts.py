@@ -100,6 +100,29 @@ def test_throughput_script_writes_json_and_table(tmp_path):
     assert 1.0e9 < throughput.sac_update_flops(17, 6) < 1.4e9
 
 
+def test_halfcheetah_flip_diagnostic(tmp_path):
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import halfcheetah_flips
+
+    from torchrl_mlirl.checkpoint import atomic_save
+    from torchrl_mlirl.modules import make_sac_actor
+
+    def fake_run(name, task, obs_dim, act_dim):  # an untrained actor in a BC-style checkpoint
+        actor = make_sac_actor(obs_dim, act_dim, (16,))
+        loss_state = {f"actor_network_params.{k}": v for k, v in actor.state_dict().items()}
+        atomic_save({"loss": loss_state, "config": {"task": task, "num_cells": [16]}}, tmp_path / name / "checkpoint.pt")
+        return tmp_path / name
+
+    run = fake_run("hc", "halfcheetah", 17, 6)
+    assert halfcheetah_flips.main(["--run", str(run), "--episodes", "2", "--out", str(tmp_path / "flips")]) == 0
+    res = json.loads((tmp_path / "flips.json").read_text())
+    assert len(res["episodes"]) == 2 and 0 <= res["flipped_episodes"] <= 2
+    assert all(0.0 <= e["flipped_fraction"] <= 1.0 for e in res["episodes"])
+    assert "| 1 |" in (tmp_path / "flips.md").read_text()
+    with pytest.raises(SystemExit, match="hopper run"):
+        halfcheetah_flips.main(["--run", str(fake_run("hop", "hopper", 11, 3)), "--out", str(tmp_path / "x")])
+
+
 def test_train_mlirl_oracle_method(hopper_random, tmp_path):
     import train_mlirl
 
