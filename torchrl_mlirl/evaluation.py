@@ -15,10 +15,9 @@ A trained run's policy is scored again, e.g. with more episodes, by ``load_actor
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-
 import json
 import os
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
