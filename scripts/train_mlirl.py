@@ -142,6 +142,7 @@ def main(argv=None) -> int:
     workdir = Path(a.workdir or f"runs/{name}")
     if a.no_resume and workdir.exists():
         shutil.rmtree(workdir)
+    record_commit(workdir)
     if a.method == "bc":  # demos only: no dataset, no world model
         try:
             bc_cfg = BCConfig(task=a.task, dataset=a.dataset_type, seed=a.seed, **overrides)
@@ -227,13 +228,29 @@ def git_commit() -> str | None:
         return None
 
 
+def record_commit(workdir: Path) -> list[str]:
+    """Append HEAD to ``workdir/git_commits.json`` (one entry per start or resume on a new commit); returns the list."""
+    from torchrl_mlirl.checkpoint import atomic_write_json
+
+    path = workdir / "git_commits.json"
+    commits = json.loads(path.read_text()) if path.exists() else []
+    head = git_commit()
+    if head and (not commits or commits[-1] != head):
+        commits.append(head)
+        workdir.mkdir(parents=True, exist_ok=True)
+        atomic_write_json(commits, path)
+    return commits
+
+
 def finish(summary: dict, workdir: Path, name: str, results_dir: str | None) -> None:
     """Plot the curve, copy summary and plot to ``results_dir`` under the cell's name, print the scores."""
     from torchrl_mlirl.checkpoint import atomic_write_json
     from torchrl_mlirl.plotting import plot_curve
 
     plot_curve(summary, workdir / "curve.png")
-    summary["git_commit"] = git_commit()
+    commits = record_commit(workdir)
+    summary["git_commit"] = commits[0] if commits else None  # the commit the run started on
+    summary["git_commits"] = commits  # and every commit it was started or resumed on
     atomic_write_json(summary, workdir / "summary.json")
     if results_dir:
         out = Path(results_dir)

@@ -192,6 +192,7 @@ def test_benchmark_grid_runs_skips_and_resumes(hopper_random, tmp_path):
                      "hopper-medium-expert-mlirl-d1-s0", "hopper-medium-expert-mlirl-d1-s1"]
     s = json.loads((tmp_path / "results" / "hopper-medium-expert-mlirl-d1-s1.json").read_text())
     assert s["git_commit"] and s["last_k_mean"] is not None
+    assert s["git_commits"] == [s["git_commit"]]  # started once, on this checkout's HEAD
     md = (tmp_path / "RESULTS.md").read_text()
     assert "| hopper | medium-expert | mlirl | 1 | 2 (0, 1) |" in md
     # an unfinished cell (its result missing, its checkpoint there) resumes; finished cells are skipped
@@ -203,6 +204,7 @@ def test_benchmark_grid_runs_skips_and_resumes(hopper_random, tmp_path):
     assert after["hopper-medium-expert-mlirl-d1-s1"] > logs["hopper-medium-expert-mlirl-d1-s1"]
     s2 = json.loads((tmp_path / "results" / "hopper-medium-expert-mlirl-d1-s1.json").read_text())
     assert s2["sac_updates"] == s["sac_updates"]  # continued from its checkpoint, not started over
+    assert s2["git_commits"] == s["git_commits"]  # resumed on the same HEAD: no second entry
 
 
 def grid_args(tmp_path, hopper_random, methods, backend, extra_set=()):
