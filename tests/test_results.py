@@ -13,7 +13,8 @@ def run(task, method, seed, final, best, demos=5):
     return {"task": task, "dataset": "medium-expert", "method": method, "num_demos": demos, "seed": seed,
             "final_return": final, "best_return": best, "demonstrator_return": 1000.0,
             "percent_of_demonstrator": final / 10, "d4rl_normalized": final / 11, "reward_pearson": None,
-            "last_k_mean": final - 100}
+            "last_k_mean": final - 100,
+            **({"sac_updates": 0, "gradient_steps": 3000} if method == "bc" else {"sac_updates": 100_000})}
 
 
 def test_aggregate_means_over_seeds():
@@ -41,6 +42,6 @@ def test_script_writes_table_and_charts(tmp_path):
     assert len(load_summaries(res)) == 2
     assert aggregate_results.main(["--results", str(res), "--out", str(tmp_path / "RESULTS.md")]) == 0
     md = (tmp_path / "RESULTS.md").read_text()
-    assert "| hopper | medium-expert | mlirl | 5 | 1 (0) | 800.0 ± 0.0 | 80.0 ± 0.0 | 70.0 | 90.0 | 65.0 (20 ep.) |" in md
-    assert "| walker2d | medium-expert | bc | 5 | 1 (0) | 300.0 ± 0.0 | 30.0 ± 0.0 | 20.0 | 40.0 | – |" in md
+    assert "| hopper | medium-expert | mlirl | 5 | 1 (0) | 100,000 | 800.0 ± 0.0 | 80.0 ± 0.0 | 70.0 | 90.0 | 65.0 (20 ep.) |" in md
+    assert "| walker2d | medium-expert | bc | 5 | 1 (0) | 3,000 | 300.0 ± 0.0 | 30.0 ± 0.0 | 20.0 | 40.0 | – |" in md
     assert (tmp_path / "bars_hopper.png").exists() and (tmp_path / "bars_walker2d.png").exists()

@@ -43,8 +43,9 @@ def plot_curve(summary: dict, path: str | Path, title: str | None = None) -> Non
         ax.axhline(demo, color="k", ls="--", label=f"demonstrator ({demo:.0f})")
     ax.set_xlabel("SAC updates")
     ax.set_ylabel("return (real env)")
+    n = summary.get("num_demos")
     ax.set_title(title or f"{summary.get('task')} {summary.get('dataset')} — {summary.get('method')} "
-                          f"(seed {summary.get('seed')}, {summary.get('num_demos')} demos)", fontsize=10)
+                          f"(seed {summary.get('seed')}, {n} demo{'' if n == 1 else 's'})", fontsize=10)
     ax.legend(loc="upper left", fontsize=8)
     fig.tight_layout()
     Path(path).parent.mkdir(parents=True, exist_ok=True)

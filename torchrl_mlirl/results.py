@@ -62,6 +62,7 @@ def aggregate(summaries: list[dict]) -> list[dict]:
             row[f"{name}_mean"], row[f"{name}_std"] = _stat([r.get(field) for r in runs])
         for name, field in (("best_percent_mean", "best_return"), ("last3_percent_mean", "last_k_mean")):
             row[name], _ = _stat([100 * r[field] / r["demonstrator_return"] for r in runs if r.get(field) is not None])
+        row["steps"] = sorted({r.get("sac_updates") or r.get("gradient_steps") or 0 for r in runs})
         rescored = [(r["rescored"], r["demonstrator_return"]) for r in runs if "rescored" in r]
         row["rescored_percent_mean"], _ = _stat([100 * e["return_mean"] / demo for e, demo in rescored])
         row["rescored_episodes"] = sorted({e["num_episodes"] for e, _ in rescored})
@@ -80,19 +81,21 @@ def results_markdown(rows: list[dict], command: str) -> str:
              "evaluations) are given separately. % is of the demonstrator's return (the mean return of the run's "
              "own demos); D4RL-normalised uses D4RL's random/expert references. '% (final policy, re-scored)': "
              "the last checkpoint's policy scored again on fresh seeds (`scripts/evaluate_policy.py`; episodes in "
-             "brackets), where that was done.", "",
-             "| task | dataset | method | demos | seeds | final return | % of demonstrator (last) | "
+             "brackets), where that was done. 'gradient steps': SAC updates (ML-IRL, oracle, transfer) or the "
+             "baseline's gradient steps, per run.", "",
+             "| task | dataset | method | demos | seeds | gradient steps | final return | % of demonstrator (last) | "
              "% (last 3) | % (best) | % (final policy, re-scored) | D4RL-normalised | reward Pearson |",
-             "|" + "---|" * 12]
+             "|" + "---|" * 13]
     if not rows:
-        lines.append("| (no run summaries yet) |" + " |" * 11)
+        lines.append("| (no run summaries yet) |" + " |" * 12)
     for r in rows:
         best, last3, rescored = ("–" if r[k] is None else f"{r[k]:.1f}"
                                  for k in ("best_percent_mean", "last3_percent_mean", "rescored_percent_mean"))
         if r["rescored_episodes"]:
             rescored += f" ({'/'.join(map(str, r['rescored_episodes']))} ep.)"
         lines.append(f"| {r['task']} | {r['dataset']} | {r['method']} | {r['num_demos']} | {r['num_seeds']} "
-                     f"({', '.join(map(str, r['seeds']))}) | {_fmt(r['final_mean'], r['final_std'])} | "
+                     f"({', '.join(map(str, r['seeds']))}) | {'/'.join(f'{k:,}' for k in r['steps'])} | "
+                     f"{_fmt(r['final_mean'], r['final_std'])} | "
                      f"{_fmt(r['percent_mean'], r['percent_std'])} | {last3} | {best} | {rescored} | "
                      f"{_fmt(r['d4rl_mean'], r['d4rl_std'])} | {_fmt(r['pearson_mean'], r['pearson_std'], 2)} |")
     return "\n".join(lines) + "\n"
