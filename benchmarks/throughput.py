@@ -126,7 +126,7 @@ def gemm_rate(n: int = 256, h: int = 256, reps: int = 200) -> float:
     return 2 * n * h * h * reps / (time.perf_counter() - t)
 
 
-def bench_sac(task: str, repeats: int, steps: int) -> dict:
+def bench_sac(task: str, repeats: int, steps: int, n: int = 256) -> dict:
     obs_dim, act_dim = SHAPES[task]
     actor, qnet = make_sac_actor(obs_dim, act_dim), make_qvalue(obs_dim, act_dim)
     loss = SACLoss(actor, qnet, num_qvalue_nets=2, loss_function="l2", alpha_init=1.0,
@@ -138,7 +138,7 @@ def bench_sac(task: str, repeats: int, steps: int) -> dict:
     updater_d = SoftUpdate(loss_d, tau=0.005)
     opt_d = torch.optim.Adam(loss_d.parameters(), lr=3e-4)  # torch's CPU default: the per-tensor loop
     plain, plain_d = PlainSAC(obs_dim, act_dim, fused=True), PlainSAC(obs_dim, act_dim, fused=False)
-    data = [batch(obs_dim, act_dim) for _ in range(8)]
+    data = [batch(obs_dim, act_dim, n) for _ in range(8)]
     runs = {"ours": lambda i: sac_step(loss, opt, updater, data[i % 8]),
             "plain": lambda i: plain.step(data[i % 8]),
             "ours_default_adam": lambda i: sac_step(loss_d, opt_d, updater_d, data[i % 8]),
@@ -154,13 +154,14 @@ def bench_sac(task: str, repeats: int, steps: int) -> dict:
             for i in range(steps):
                 fn(i)
             times[k].append((time.perf_counter() - t) / steps)
-        gemm.append(gemm_rate())
-    flops = sac_update_flops(obs_dim, act_dim)
+        gemm.append(gemm_rate(n))
+    flops = sac_update_flops(obs_dim, act_dim, n)
     rate = statistics.median(gemm)
-    out = {"task": task, "flops_per_update": flops, "gemm_flops_per_s": rate, "limit_updates_per_s": rate / flops}
+    out = {"task": task, "batch": n, "flops_per_update": flops, "gemm_flops_per_s": rate,
+           "limit_updates_per_s": rate / flops}
     for k, v in times.items():
         out[k] = {"median_ms": 1e3 * statistics.median(v), "min_ms": 1e3 * min(v),
-                  "updates_per_s": 1 / statistics.median(v)}
+                  "updates_per_s": 1 / statistics.median(v), "samples_per_s": n / statistics.median(v)}
     out["ours_vs_plain"] = out["plain"]["median_ms"] / out["ours"]["median_ms"]
     out["ours_vs_plain_default_adam"] = out["plain_default_adam"]["median_ms"] / out["ours_default_adam"]["median_ms"]
     out["fused_adam_speedup"] = out["ours_default_adam"]["median_ms"] / out["ours"]["median_ms"]
@@ -426,17 +427,20 @@ def markdown(res: dict) -> str:
     lines = [f"torch {res['torch']}, {t} thread(s); every figure: interleaved repeats in one process, median "
              "(and min).", ""]
     if "sac" in res:
-        lines += [f"### 1. SAC update (batch 256, 3×256 nets; ms median / min)", "",
-                  "| task | ours (SACLoss, fused Adam) | plain PyTorch (fused Adam) | ours / plain | "
+        lines += ["### 1. SAC update (3×256 nets; ms median / min)", "",
+                  "| task | batch | ours (SACLoss, fused Adam) | plain PyTorch (fused Adam) | ours / plain | "
                   "ours, default Adam | plain, default Adam | ours / plain (default Adam) | fused-Adam gain | "
-                  "GEMM-bound limit | ours / limit |", "|---|---|---|---|---|---|---|---|---|---|"]
+                  "GEMM-bound limit | ours / limit | ours, samples/s vs batch 256 |", "|" + "---|" * 12]
+        per_sample = {(r["task"], r["batch"]): r["ours"]["median_ms"] / r["batch"] for r in res["sac"]}
         for r in res["sac"]:
             ms = lambda k: f"{r[k]['median_ms']:.2f} / {r[k]['min_ms']:.2f}"
-            lines.append(f"| {r['task']} | {ms('ours')} | {ms('plain')} | {r['ours_vs_plain']:.2f}× | "
-                         f"{ms('ours_default_adam')} | {ms('plain_default_adam')} | "
+            base = per_sample.get((r["task"], 256))
+            rel = "–" if base is None else f"{base / per_sample[(r['task'], r['batch'])]:.2f}×"
+            lines.append(f"| {r['task']} | {r['batch']} | {ms('ours')} | {ms('plain')} | "
+                         f"{r['ours_vs_plain']:.2f}× | {ms('ours_default_adam')} | {ms('plain_default_adam')} | "
                          f"{r['ours_vs_plain_default_adam']:.2f}× | {r['fused_adam_speedup']:.2f}× | "
                          f"{1e3 / r['limit_updates_per_s']:.2f} ms ({r['gemm_flops_per_s'] / 1e9:.0f} GFLOP/s) | "
-                         f"{100 * r['ours_fraction_of_limit']:.0f}% |")
+                         f"{100 * r['ours_fraction_of_limit']:.0f}% | {rel} |")
     if "ensemble" in res:
         lines += ["", "### 2. World-model training step (Gaussian NLL + Adam, 4×200 SiLU, HalfCheetah sizes)", "",
                   "samples/s (ms median / min); every arm uses the fused Adam except the last column.", "",
@@ -488,6 +492,8 @@ def main(argv=None) -> int:
     p.add_argument("--repeats", type=int, default=7)
     p.add_argument("--steps", type=int, default=30)
     p.add_argument("--only", nargs="*", default=list(SECTIONS), choices=SECTIONS)
+    p.add_argument("--sac-batches", nargs="+", type=int, default=[256, 512],
+                   help="SAC minibatch sizes (item 1); samples/s compares them (larger batch, fewer updates)")
     p.add_argument("--trainer-updates", type=int, default=1000, help="SAC updates per trainer iteration (item 4)")
     p.add_argument("--rollout-starts", nargs="+", type=int, default=[5_000, 50_000],
                    help="model rollouts (item 3); the first is also the trainer's rollout batch (item 4)")
@@ -501,7 +507,7 @@ def main(argv=None) -> int:
     res = {"threads": a.threads, "torch": torch.__version__, "command": "python benchmarks/throughput.py "
            + " ".join(argv if argv is not None else __import__("sys").argv[1:])}
     if "sac" in a.only:
-        res["sac"] = [bench_sac(t, a.repeats, a.steps) for t in SHAPES]
+        res["sac"] = [bench_sac(t, a.repeats, a.steps, n) for n in a.sac_batches for t in SHAPES]
     if "ensemble" in a.only:
         res["ensemble"] = [bench_ensemble(E, b, a.repeats, max(1, a.steps // 3))
                            for E, b in ((7, 64), (7, 256), (7, 1024), (3, 256), (12, 256))]

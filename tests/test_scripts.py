@@ -89,7 +89,8 @@ def test_throughput_script_writes_json_and_table(tmp_path):
                             "--memory-rollout-batch", "100",
                             "--out", str(tmp_path / "tp")]) == 0
     res = json.loads((tmp_path / "tp.json").read_text())
-    assert {r["task"] for r in res["sac"]} == {"hopper", "halfcheetah"}
+    assert {(r["task"], r["batch"]) for r in res["sac"]} == {(t, n) for t in ("hopper", "halfcheetah") for n in (256, 512)}
+    assert "| hopper | 512 |" in (tmp_path / "tp.md").read_text()
     assert all(r["ours"]["updates_per_s"] > 0 and r["limit_updates_per_s"] > 0 for r in res["sac"])
     assert "| hopper |" in (tmp_path / "tp.md").read_text() and "| 7 × 256 |" in (tmp_path / "tp.md").read_text()
     assert all(r["ours"]["samples_per_s"] > 0 for r in res["ensemble"])
