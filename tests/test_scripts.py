@@ -167,6 +167,8 @@ def test_train_mlirl_bc_method(hopper_random, tmp_path):
     s = json.loads((tmp_path / "res" / "hopper-medium-expert-bc-d1-s0.json").read_text())
     assert s["method"] == "bc" and s["num_demos"] == 1 and s["gradient_steps"] == 10
     assert_rescored_equals_final(tmp_path / "run", s, seed=7_000_000 + s["gradient_steps"])
+    with pytest.raises(ValueError, match="does not match task 'halfcheetah'"):
+        load_actor(tmp_path / "run", task="halfcheetah")  # a hopper actor
     atomic_save({"config": {"task": "hopper"}}, tmp_path / "other.pt")
     with pytest.raises(ValueError, match="no loss state"):
         load_actor(tmp_path / "other.pt")

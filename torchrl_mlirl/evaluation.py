@@ -95,13 +95,26 @@ def run_summary(task: str, dataset: str, method: str, seed: int, demos, history:
     return out
 
 
-def load_actor(run: str | os.PathLike, task: str | None = None):
+def load_actor(run: str | os.PathLike, task: str | None = None) -> tuple[torch.nn.Module, dict]:
     """The deterministic-evaluation actor of a finished or running run, and its config.
 
     ``run`` is a run folder (``checkpoint.pt``, and ``summary.json`` for runs whose checkpoint has no config) or a
     checkpoint file of any trainer here (ML-IRL, oracle, transfer, BC, IQ-Learn, ValueDICE): their loss modules all
     keep the actor's parameters under ``actor_network_params``. The task comes from the run's config unless given.
     Returns ``(actor, config)``; the actor maps ``observation [*B, obs_dim]`` to ``action [*B, act_dim]``.
+
+    Example (a checkpoint written by hand; trainers write ``workdir/checkpoint.pt``):
+        >>> import tempfile, torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_mlirl.checkpoint import atomic_save
+        >>> from torchrl_mlirl.modules import make_sac_actor
+        >>> run = tempfile.mkdtemp()
+        >>> trained = make_sac_actor(11, 3, (32,))
+        >>> atomic_save({"loss": {f"actor_network_params.{k}": v for k, v in trained.state_dict().items()},
+        ...              "config": {"task": "hopper", "num_cells": [32]}}, f"{run}/checkpoint.pt")
+        >>> actor, config = load_actor(run)
+        >>> actor(TensorDict(observation=torch.zeros(4, 11), batch_size=[4]))["action"].shape
+        torch.Size([4, 3])
     """
     from .checkpoint import safe_load
     from .modules import make_sac_actor
@@ -132,6 +145,6 @@ def load_actor(run: str | os.PathLike, task: str | None = None):
     try:
         actor.load_state_dict(weights)
     except RuntimeError as e:
-        raise ValueError(f"{ckpt}: its actor does not match task {spec.name!r} "
-                         f"(obs {spec.obs_dim}, act {spec.act_dim}) and num_cells {config.get('num_cells')}: {e}") from None
+        raise ValueError(f"{ckpt}: its actor does not match task {spec.name!r} (obs {spec.obs_dim}, act "
+                         f"{spec.act_dim}) and num_cells {config.get('num_cells')}: {e}") from None
     return actor.eval(), config
