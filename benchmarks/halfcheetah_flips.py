@@ -29,28 +29,24 @@ def main(argv=None) -> int:
     a = p.parse_args(argv)
     torch.set_num_threads(1)
 
-    from torchrl.envs.utils import ExplorationType, set_exploration_type
-
     from torchrl_mlirl.envs import make_real_env
-    from torchrl_mlirl.evaluation import load_actor
+    from torchrl_mlirl.evaluation import evaluate_policy, load_actor
 
     actor, cfg = load_actor(a.run)
     if cfg["task"] != "halfcheetah":
         raise SystemExit(f"{a.run} is a {cfg['task']} run; this diagnostic reads HalfCheetah's root angle")
     env = make_real_env("halfcheetah", seed=a.seed)
-    episodes = []
-    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
-        for _ in range(a.episodes):
-            td = env.rollout(1000, actor, break_when_any_done=True)
-            obs = td["next", "observation"].numpy()
-            flipped = np.abs(obs[:, 1]) > np.pi / 2
-            first = int(np.argmax(flipped)) if flipped.any() else None
-            cut = first if first is not None else len(obs)
-            episodes.append({"return": float(td["next", "reward"].sum()), "first_flip_step": first,
-                             "flipped_fraction": float(flipped.mean()),
-                             "velocity_before_flip": float(obs[:cut, 8].mean()) if cut else None,
-                             "velocity_after_flip": float(obs[cut:, 8].mean()) if first is not None else None})
+    res = evaluate_policy(env, actor, a.episodes, deterministic=True, keep_rollouts=True)
     env.close()
+    episodes = []
+    for ret, td in zip(res.returns, res.extra["rollouts"]):
+        obs = td["next", "observation"].numpy()
+        flipped = np.abs(obs[:, 1]) > np.pi / 2
+        first = int(np.argmax(flipped)) if flipped.any() else None
+        cut = first if first is not None else len(obs)
+        episodes.append({"return": ret, "first_flip_step": first, "flipped_fraction": float(flipped.mean()),
+                         "velocity_before_flip": float(obs[:cut, 8].mean()) if cut else None,
+                         "velocity_after_flip": float(obs[cut:, 8].mean()) if first is not None else None})
     res = {"run": str(a.run), "seed": a.seed, "episodes": episodes,
            "flipped_episodes": sum(e["first_flip_step"] is not None for e in episodes),
            "mean_return_flipped": _mean([e["return"] for e in episodes if e["first_flip_step"] is not None]),

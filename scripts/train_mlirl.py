@@ -228,18 +228,20 @@ def git_commit() -> str | None:
         return None
 
 
-def record_commit(workdir: Path) -> list[str]:
-    """Append HEAD to ``workdir/git_commits.json`` (one entry per start or resume on a new commit); returns the list."""
+def recorded_commits(workdir: Path) -> list[str]:
+    """The commits this run was started or resumed on (``workdir/git_commits.json``), oldest first."""
+    path = workdir / "git_commits.json"
+    return json.loads(path.read_text()) if path.exists() else []
+
+
+def record_commit(workdir: Path) -> None:
+    """Append HEAD to ``workdir/git_commits.json`` when a run starts or resumes on a commit not yet listed last."""
     from torchrl_mlirl.checkpoint import atomic_write_json
 
-    path = workdir / "git_commits.json"
-    commits = json.loads(path.read_text()) if path.exists() else []
-    head = git_commit()
+    commits, head = recorded_commits(workdir), git_commit()
     if head and (not commits or commits[-1] != head):
-        commits.append(head)
         workdir.mkdir(parents=True, exist_ok=True)
-        atomic_write_json(commits, path)
-    return commits
+        atomic_write_json([*commits, head], workdir / "git_commits.json")
 
 
 def finish(summary: dict, workdir: Path, name: str, results_dir: str | None) -> None:
@@ -248,7 +250,7 @@ def finish(summary: dict, workdir: Path, name: str, results_dir: str | None) -> 
     from torchrl_mlirl.plotting import plot_curve
 
     plot_curve(summary, workdir / "curve.png")
-    commits = record_commit(workdir)
+    commits = recorded_commits(workdir)
     summary["git_commit"] = commits[0] if commits else None  # the commit the run started on
     summary["git_commits"] = commits  # and every commit it was started or resumed on
     atomic_write_json(summary, workdir / "summary.json")

@@ -60,20 +60,24 @@ def evaluate_policy(
     num_episodes: int = 10,
     deterministic: bool = True,
     max_steps: int = 1000,
+    keep_rollouts: bool = False,
 ) -> EvalResult:
     """Run ``num_episodes`` episodes of ``policy`` in the (unbatched) real ``env``.
 
     ``deterministic=True`` uses the distribution's mode (``tanh(loc)`` for the SAC actor). A ``policy`` of
-    ``None`` samples uniformly from the action spec (the random-policy reference).
+    ``None`` samples uniformly from the action spec (the random-policy reference). ``keep_rollouts=True`` also
+    returns each episode's TensorDict ``[T]`` in ``extra["rollouts"]`` (for diagnostics on the states visited).
     """
-    returns, lengths = [], []
+    returns, lengths, rollouts = [], [], []
     mode = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
     with set_exploration_type(mode):
         for _ in range(num_episodes):
             td = env.rollout(max_steps, policy, break_when_any_done=True, auto_cast_to_device=True)
             returns.append(float(td["next", "reward"].sum()))
             lengths.append(int(td.shape[-1]))
-    return EvalResult(returns, lengths)
+            if keep_rollouts:
+                rollouts.append(td)
+    return EvalResult(returns, lengths, extra={"rollouts": rollouts} if keep_rollouts else {})
 
 
 def run_summary(task: str, dataset: str, method: str, seed: int, demos, history: list[dict], **fields) -> dict:

@@ -28,14 +28,16 @@ def load_summaries(folder: str | Path) -> list[dict]:
     """Every run summary in ``folder`` (files with the summary fields; others, e.g. quickstart.json, skipped).
 
     A summary ``<cell>.json`` with a ``<cell>.eval.json`` beside it (``scripts/evaluate_policy.py --out``: the final
-    policy re-scored on fresh seeds, usually with more episodes) gets that under ``"rescored"``."""
+    policy re-scored on fresh seeds, usually with more episodes) gets its mean return and episode count as
+    ``rescored_return`` and ``rescored_episodes``."""
     out = []
     for f in sorted(Path(folder).glob("*.json")):
         d = json.loads(f.read_text())
         if all(k in d for k in (*KEY, "seed", "final_return")):
             rescored = f.with_suffix(".eval.json")
             if rescored.exists():
-                d["rescored"] = json.loads(rescored.read_text())
+                e = json.loads(rescored.read_text())
+                d["rescored_return"], d["rescored_episodes"] = e["return_mean"], e["num_episodes"]
             out.append(d)
     return out
 
@@ -60,12 +62,11 @@ def aggregate(summaries: list[dict]) -> list[dict]:
         for name, field in (("final", "final_return"), ("best", "best_return"), ("percent", "percent_of_demonstrator"),
                             ("d4rl", "d4rl_normalized"), ("pearson", "reward_pearson")):
             row[f"{name}_mean"], row[f"{name}_std"] = _stat([r.get(field) for r in runs])
-        for name, field in (("best_percent_mean", "best_return"), ("last3_percent_mean", "last_k_mean")):
+        for name, field in (("best_percent_mean", "best_return"), ("last3_percent_mean", "last_k_mean"),
+                            ("rescored_percent_mean", "rescored_return")):
             row[name], _ = _stat([100 * r[field] / r["demonstrator_return"] for r in runs if r.get(field) is not None])
+        row["rescored_episodes"] = sorted({r["rescored_episodes"] for r in runs if "rescored_episodes" in r})
         row["steps"] = sorted({r.get("sac_updates") or r.get("gradient_steps") or 0 for r in runs})
-        rescored = [(r["rescored"], r["demonstrator_return"]) for r in runs if "rescored" in r]
-        row["rescored_percent_mean"], _ = _stat([100 * e["return_mean"] / demo for e, demo in rescored])
-        row["rescored_episodes"] = sorted({e["num_episodes"] for e, _ in rescored})
         rows.append(row)
     return rows
 
