@@ -5,6 +5,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "scripts"))
@@ -122,6 +123,47 @@ def test_halfcheetah_flip_diagnostic(tmp_path):
     assert "| 1 |" in (tmp_path / "flips.md").read_text()
     with pytest.raises(SystemExit, match="hopper run"):
         halfcheetah_flips.main(["--run", str(fake_run("hop", "hopper", 11, 3)), "--out", str(tmp_path / "x")])
+
+
+def test_model_exploitation_diagnostic(hopper_random, tmp_path):
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import model_exploitation
+
+    from torchrl_mlirl.checkpoint import atomic_save
+    from torchrl_mlirl.data.build import write_dataset
+    from torchrl_mlirl.modules import FitConfig, GaussianEnsemble, make_reward_model, make_sac_actor
+
+    actor, reward = make_sac_actor(11, 3, (16,)), make_reward_model(11, 3, (16,))
+    run = tmp_path / "run"
+    atomic_save({"sac_loss": {f"actor_network_params.{k}": v for k, v in actor.state_dict().items()},
+                 "reward": reward.state_dict(),
+                 "config": {"task": "hopper", "num_cells": [16], "reward_hidden": [16], "penalty": "ensemble_std",
+                            "penalty_coef": 1.0, "reward_source": "learned"}}, run / "checkpoint.pt")
+    wm = GaussianEnsemble(11, 3, num_members=3, num_elites=2, hidden=(32, 32))
+    wm.fit(hopper_random, FitConfig(max_epochs=2, batch_size=256))
+    wm.save(tmp_path / "wm.pt")
+    write_dataset(hopper_random, tmp_path / "ds", {"task": "hopper"})
+    args = ["--run", str(run), "--world-model", str(tmp_path / "wm.pt"), "--episodes", "2", "--window", "5",
+            "--dataset", str(tmp_path / "ds"), "--dataset-samples", "500", "--out", str(tmp_path / "diag")]
+    assert model_exploitation.main(args) == 0
+    res = json.loads((tmp_path / "diag.json").read_text())
+    for e in res["episodes"]:  # an untrained hopper falls: its failure is the episode's last (terminal) step
+        assert e["failure_step"] == e["length"] - 1
+        assert 0.0 <= e["model_predicts_failure"] <= 1.0 and e["model_mse_mean"] > 0 and e["uncertainty_mean"] > 0
+        assert e["reward_learned_before_failure"] is not None
+    assert res["dataset"]["samples"] == 500 and -1 <= res["policy_spearman_uncertainty_vs_mse"] <= 1
+    assert "| 1 |" in (tmp_path / "diag.md").read_text()
+    # the failure predicate: halfcheetah's is a flip (it never terminates), hopper's its termination function
+    obs = torch.zeros(3, 17)
+    obs[1, 1], obs[2, 1] = 2.0, -1.0
+    assert model_exploitation.failure_fn("halfcheetah")(obs).tolist() == [False, True, False]
+    hop = torch.zeros(2, 11)
+    hop[0, 0] = 1.25  # healthy height; row 1 (height 0) has fallen
+    assert model_exploitation.failure_fn("hopper")(hop).tolist() == [False, True]
+    wrong = GaussianEnsemble(17, 6, num_members=2, num_elites=1, hidden=(8,))
+    wrong.save(tmp_path / "hc_wm.pt")
+    with pytest.raises(SystemExit, match="task hopper"):
+        model_exploitation.main(["--run", str(run), "--world-model", str(tmp_path / "hc_wm.pt"), "--out", str(tmp_path / "x")])
 
 
 def test_train_mlirl_oracle_method(hopper_random, tmp_path):
