@@ -229,9 +229,30 @@ def bench_ensemble(E: int, batch: int, repeats: int, steps: int, obs_dim=17, act
     for k, v in times.items():
         out[k] = {"median_ms": 1e3 * statistics.median(v), "min_ms": 1e3 * min(v),
                   "samples_per_s": E * batch / statistics.median(v)}
+    gemm = {k: [] for k in ("ours", "loop")}
+    for _ in range(repeats):  # profiled passes, interleaved like the timings
+        for k in gemm:
+            gemm[k].append(gemm_ms_per_step(runs[k], steps))
+    for k, v in gemm.items():
+        out[k]["gemm_ms"] = statistics.median(v)
     out["ours_vs_loop"] = out["loop"]["median_ms"] / out["ours"]["median_ms"]
+    # Amdahl: a layout that runs the same GEMMs at the same rate cannot beat the loop by more than this
+    out["ceiling_vs_loop"] = out["loop"]["median_ms"] / out["ours"]["gemm_ms"]
     out["ours_vs_ensemble_module"] = out["ensemble_module"]["median_ms"] / out["ours"]["median_ms"]
     return out
+
+
+GEMM_OPS = ("aten::mm", "aten::addmm", "aten::bmm", "aten::baddbmm")
+
+
+def gemm_ms_per_step(fn, steps: int) -> float:
+    """Self CPU time of the matrix products (``GEMM_OPS``) per call of ``fn``, from ``torch.profiler``."""
+    from torch.profiler import profile
+
+    with profile() as prof:
+        for _ in range(steps):
+            fn()
+    return sum(e.self_cpu_time_total for e in prof.key_averages() if e.key in GEMM_OPS) / 1e3 / steps
 
 
 # ------------------------------------------------------------------------------------------------ model rollouts
@@ -443,14 +464,20 @@ def markdown(res: dict) -> str:
                          f"{100 * r['ours_fraction_of_limit']:.0f}% | {rel} |")
     if "ensemble" in res:
         lines += ["", "### 2. World-model training step (Gaussian NLL + Adam, 4×200 SiLU, HalfCheetah sizes)", "",
-                  "samples/s (ms median / min); every arm uses the fused Adam except the last column.", "",
+                  "samples/s (ms median / min); every arm uses the fused Adam except the last column. GEMM ms: "
+                  "self time of mm/addmm/bmm/baddbmm per step (`torch.profiler`, median of as many interleaved "
+                  "profiled passes as timed repeats); ceiling: the loop's step time "
+                  "over GaussianEnsemble's GEMM time, the most any layout running the same GEMMs at the same rate "
+                  "can gain on the loop.", "",
                   "| members × batch | GaussianEnsemble (baddbmm) | loop over members | EnsembleModule (vmap) | "
-                  "vs loop | vs EnsembleModule | GaussianEnsemble, default Adam |", "|---|---|---|---|---|---|---|"]
+                  "vs loop | vs EnsembleModule | GaussianEnsemble, default Adam | GEMM ms, ours / loop | "
+                  "ceiling vs loop |", "|" + "---|" * 9]
         for r in res["ensemble"]:
             cell = lambda k: f"{r[k]['samples_per_s']:.0f} ({r[k]['median_ms']:.1f} / {r[k]['min_ms']:.1f})"
             lines.append(f"| {r['members']} × {r['batch_per_member']} | {cell('ours')} | {cell('loop')} | "
                          f"{cell('ensemble_module')} | {r['ours_vs_loop']:.2f}× | {r['ours_vs_ensemble_module']:.2f}× | "
-                         f"{cell('ours_default_adam')} |")
+                         f"{cell('ours_default_adam')} | {r['ours']['gemm_ms']:.1f} / {r['loop']['gemm_ms']:.1f} | "
+                         f"{r['ceiling_vs_loop']:.2f}× |")
     if "rollouts" in res:
         lines += ["", "### 3. Model rollouts (7 members, r_θ − λ·U, HalfCheetah sizes), transitions/s (s median / min)",
                   "", "| starts × horizon | Collector over TransformedEnv(EnsembleModelEnv) | hand-written loop | "

@@ -95,6 +95,7 @@ def test_throughput_script_writes_json_and_table(tmp_path):
     assert all(r["ours"]["updates_per_s"] > 0 and r["limit_updates_per_s"] > 0 for r in res["sac"])
     assert "| hopper |" in (tmp_path / "tp.md").read_text() and "| 7 × 256 |" in (tmp_path / "tp.md").read_text()
     assert all(r["ours"]["samples_per_s"] > 0 for r in res["ensemble"])
+    assert all(r[k]["gemm_ms"] > 0 for r in res["ensemble"] for k in ("ours", "loop"))  # the profiler saw the GEMMs
     assert res["rollouts"][0]["collector"]["transitions_per_s"] > 0 and res["trainer"]["trainer_updates_per_s"] > 0
     hopper = next(r for r in res["memory"] if r["task"] == "hopper")
     assert hopper["model_capacity"] == 100 * 43 * 5 and hopper["bytes_per_transition"] == 110
