@@ -19,6 +19,11 @@ import numpy as np
 import torch
 
 
+def flipped(obs):
+    """HalfCheetah states on their back: ``|root angle| > π/2`` (``obs[..., 1]``, rad); numpy or torch in, bool out."""
+    return abs(obs[..., 1]) > np.pi / 2
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--run", required=True, help="a halfcheetah run folder (or its checkpoint.pt)")
@@ -41,10 +46,10 @@ def main(argv=None) -> int:
     episodes = []
     for ret, td in zip(res.returns, res.extra["rollouts"]):
         obs = td["next", "observation"].numpy()
-        flipped = np.abs(obs[:, 1]) > np.pi / 2
-        first = int(np.argmax(flipped)) if flipped.any() else None
+        is_flipped = flipped(obs)
+        first = int(np.argmax(is_flipped)) if is_flipped.any() else None
         cut = first if first is not None else len(obs)
-        episodes.append({"return": ret, "first_flip_step": first, "flipped_fraction": float(flipped.mean()),
+        episodes.append({"return": ret, "first_flip_step": first, "flipped_fraction": float(is_flipped.mean()),
                          "velocity_before_flip": float(obs[:cut, 8].mean()) if cut else None,
                          "velocity_after_flip": float(obs[cut:, 8].mean()) if first is not None else None})
     res = {"run": str(a.run), "seed": a.seed, "episodes": episodes,
@@ -54,9 +59,9 @@ def main(argv=None) -> int:
     if a.dataset:
         from torchrl_mlirl.data import load_transitions
 
-        ang = load_transitions(a.dataset, task="halfcheetah")["observation"][:, 1]
+        obs = load_transitions(a.dataset, task="halfcheetah")["observation"]
         res["dataset"] = a.dataset
-        res["dataset_flipped_fraction"] = float((ang.abs() > np.pi / 2).float().mean())
+        res["dataset_flipped_fraction"] = float(flipped(obs).float().mean())
     out = Path(a.out)
     out.with_suffix(".json").write_text(json.dumps(res, indent=2) + "\n")
     lines = [f"# HalfCheetah flips: `{a.run}`", "", f"{a.episodes} deterministic episodes, env seed {a.seed}. "
