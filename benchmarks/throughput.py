@@ -34,7 +34,7 @@ from torchrl.objectives import SACLoss, SoftUpdate
 
 from torchrl_mlirl.modules import make_qvalue, make_sac_actor
 from torchrl_mlirl.optim import adam
-from torchrl_mlirl.trainers.sac import sac_step
+from torchrl_mlirl.trainers.sac import compile_loss, sac_step
 
 SHAPES = {"hopper": (11, 3), "halfcheetah": (17, 6)}
 
@@ -137,10 +137,14 @@ def bench_sac(task: str, repeats: int, steps: int, n: int = 256) -> dict:
     loss_d = copy.deepcopy(loss)
     updater_d = SoftUpdate(loss_d, tau=0.005)
     opt_d = torch.optim.Adam(loss_d.parameters(), lr=3e-4)  # torch's CPU default: the per-tensor loop
+    loss_c = copy.deepcopy(loss)  # MLIRLConfig(sac_compile="aot_eager"): the loss + backward captured by dynamo
+    updater_c, opt_c, compiled = SoftUpdate(loss_c, tau=0.005), adam(loss_c.parameters(), lr=3e-4), \
+        compile_loss(loss_c, "aot_eager")
     plain, plain_d = PlainSAC(obs_dim, act_dim, fused=True), PlainSAC(obs_dim, act_dim, fused=False)
     data = [batch(obs_dim, act_dim, n) for _ in range(8)]
     runs = {"ours": lambda i: sac_step(loss, opt, updater, data[i % 8]),
             "plain": lambda i: plain.step(data[i % 8]),
+            "ours_aot_eager": lambda i: sac_step(compiled, opt_c, updater_c, data[i % 8]),
             "ours_default_adam": lambda i: sac_step(loss_d, opt_d, updater_d, data[i % 8]),
             "plain_default_adam": lambda i: plain_d.step(data[i % 8])}
     times = {k: [] for k in runs}
@@ -163,6 +167,7 @@ def bench_sac(task: str, repeats: int, steps: int, n: int = 256) -> dict:
         out[k] = {"median_ms": 1e3 * statistics.median(v), "min_ms": 1e3 * min(v),
                   "updates_per_s": 1 / statistics.median(v), "samples_per_s": n / statistics.median(v)}
     out["ours_vs_plain"] = out["plain"]["median_ms"] / out["ours"]["median_ms"]
+    out["ours_aot_eager_vs_plain"] = out["plain"]["median_ms"] / out["ours_aot_eager"]["median_ms"]
     out["ours_vs_plain_default_adam"] = out["plain_default_adam"]["median_ms"] / out["ours_default_adam"]["median_ms"]
     out["fused_adam_speedup"] = out["ours_default_adam"]["median_ms"] / out["ours"]["median_ms"]
     out["ours_fraction_of_limit"] = out["ours"]["updates_per_s"] / out["limit_updates_per_s"]
@@ -178,7 +183,9 @@ def member_net(i: int, o: int, hidden=(200, 200, 200, 200)) -> nn.Sequential:
     return nn.Sequential(*layers, nn.Linear(d, 2 * o))  # mean and log-variance heads, fused
 
 
-def bench_ensemble(E: int, batch: int, repeats: int, steps: int, obs_dim=17, act_dim=6) -> dict:
+def bench_ensemble(E: int, batch: int, repeats: int, steps: int, obs_dim=17, act_dim=6, bf16: bool = False) -> dict:
+    """One row of section 2. ``bf16``: every layout's forward and loss under ``torch.autocast("cpu", bfloat16)``
+    with float32 outputs, weights and Adam, as ``FitConfig(bf16=True)`` fits (the setting of this project's runs)."""
     from tensordict.nn import EnsembleModule, TensorDictModule
     from torchrl.modules import MLP
 
@@ -197,20 +204,26 @@ def bench_ensemble(E: int, batch: int, repeats: int, steps: int, obs_dim=17, act
     obs, act, y = torch.randn(E, batch, obs_dim), torch.rand(E, batch, act_dim) * 2 - 1, torch.randn(E, batch, obs_dim)
     x = torch.cat([obs, act], -1)
 
+    def autocast():
+        return torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16)
+
     def nll(out):
-        mean, logvar = out.chunk(2, -1)
+        mean, logvar = out.float().chunk(2, -1)
         return (logvar + (y - mean).pow(2) * (-logvar).exp()).mean((-2, -1)).sum()
 
     def step_ours(model=ours, opt=opt_ours):
-        loss = model.nll_loss(obs, act, y)
+        with autocast():
+            loss = model.nll_loss(obs, act, y)
         opt.zero_grad(set_to_none=True); loss.backward(); opt.step()
 
     def step_loop():
-        loss = sum(nll(m(x[i]).unsqueeze(0)) for i, m in enumerate(loop))
+        with autocast():
+            loss = sum(nll(m(x[i]).unsqueeze(0)) for i, m in enumerate(loop))
         opt_loop.zero_grad(set_to_none=True); loss.backward(); opt_loop.step()
 
     def step_ens():
-        loss = nll(ens(TensorDict(x=x, batch_size=[E, batch]))["y"])
+        with autocast():
+            loss = nll(ens(TensorDict(x=x, batch_size=[E, batch]))["y"])
         opt_ens.zero_grad(set_to_none=True); loss.backward(); opt_ens.step()
 
     runs = {"ours": step_ours, "loop": step_loop, "ensemble_module": step_ens,
@@ -225,7 +238,7 @@ def bench_ensemble(E: int, batch: int, repeats: int, steps: int, obs_dim=17, act
             for _ in range(steps):
                 fn()
             times[k].append((time.perf_counter() - t) / steps)
-    out = {"members": E, "batch_per_member": batch}
+    out = {"members": E, "batch_per_member": batch, "bf16": bf16}
     for k, v in times.items():
         out[k] = {"median_ms": 1e3 * statistics.median(v), "min_ms": 1e3 * min(v),
                   "samples_per_s": E * batch / statistics.median(v)}
@@ -450,15 +463,16 @@ def markdown(res: dict) -> str:
     if "sac" in res:
         lines += ["### 1. SAC update (3×256 nets; ms median / min)", "",
                   "| task | batch | ours (SACLoss, fused Adam) | plain PyTorch (fused Adam) | ours / plain | "
-                  "ours, default Adam | plain, default Adam | ours / plain (default Adam) | fused-Adam gain | "
-                  "GEMM-bound limit | ours / limit | ours, samples/s vs batch 256 |", "|" + "---|" * 12]
+                  "ours, `sac_compile=\"aot_eager\"` | that / plain | ours, default Adam | plain, default Adam | ours / plain (default Adam) | fused-Adam gain | "
+                  "GEMM-bound limit | ours / limit | ours, samples/s vs batch 256 |", "|" + "---|" * 14]
         per_sample = {(r["task"], r["batch"]): r["ours"]["median_ms"] / r["batch"] for r in res["sac"]}
         for r in res["sac"]:
             ms = lambda k: f"{r[k]['median_ms']:.2f} / {r[k]['min_ms']:.2f}"
             base = per_sample.get((r["task"], 256))
             rel = "–" if base is None else f"{base / per_sample[(r['task'], r['batch'])]:.2f}×"
             lines.append(f"| {r['task']} | {r['batch']} | {ms('ours')} | {ms('plain')} | "
-                         f"{r['ours_vs_plain']:.2f}× | {ms('ours_default_adam')} | {ms('plain_default_adam')} | "
+                         f"{r['ours_vs_plain']:.2f}× | {ms('ours_aot_eager')} | {r['ours_aot_eager_vs_plain']:.2f}× | "
+                         f"{ms('ours_default_adam')} | {ms('plain_default_adam')} | "
                          f"{r['ours_vs_plain_default_adam']:.2f}× | {r['fused_adam_speedup']:.2f}× | "
                          f"{1e3 / r['limit_updates_per_s']:.2f} ms ({r['gemm_flops_per_s'] / 1e9:.0f} GFLOP/s) | "
                          f"{100 * r['ours_fraction_of_limit']:.0f}% | {rel} |")
@@ -468,13 +482,15 @@ def markdown(res: dict) -> str:
                   "self time of mm/addmm/bmm/baddbmm per step (`torch.profiler`, median of as many interleaved "
                   "profiled passes as timed repeats); ceiling: the loop's step time "
                   "over GaussianEnsemble's GEMM time, the most any layout running the same GEMMs at the same rate "
-                  "can gain on the loop.", "",
+                  "can gain on the loop. bf16: forward and loss of every arm under bf16 autocast "
+                  "(`FitConfig(bf16=True)`, as this project's runs fit).", "",
                   "| members × batch | GaussianEnsemble (baddbmm) | loop over members | EnsembleModule (vmap) | "
                   "vs loop | vs EnsembleModule | GaussianEnsemble, default Adam | GEMM ms, ours / loop | "
                   "ceiling vs loop |", "|" + "---|" * 9]
         for r in res["ensemble"]:
             cell = lambda k: f"{r[k]['samples_per_s']:.0f} ({r[k]['median_ms']:.1f} / {r[k]['min_ms']:.1f})"
-            lines.append(f"| {r['members']} × {r['batch_per_member']} | {cell('ours')} | {cell('loop')} | "
+            size = f"{r['members']} × {r['batch_per_member']}" + (", bf16" if r.get("bf16") else "")
+            lines.append(f"| {size} | {cell('ours')} | {cell('loop')} | "
                          f"{cell('ensemble_module')} | {r['ours_vs_loop']:.2f}× | {r['ours_vs_ensemble_module']:.2f}× | "
                          f"{cell('ours_default_adam')} | {r['ours']['gemm_ms']:.1f} / {r['loop']['gemm_ms']:.1f} | "
                          f"{r['ceiling_vs_loop']:.2f}× |")
@@ -536,8 +552,9 @@ def main(argv=None) -> int:
     if "sac" in a.only:
         res["sac"] = [bench_sac(t, a.repeats, a.steps, n) for n in a.sac_batches for t in SHAPES]
     if "ensemble" in a.only:
-        res["ensemble"] = [bench_ensemble(E, b, a.repeats, max(1, a.steps // 3))
-                           for E, b in ((7, 64), (7, 256), (7, 1024), (3, 256), (12, 256))]
+        res["ensemble"] = [bench_ensemble(E, b, a.repeats, max(1, a.steps // 3), bf16=bf16)
+                           for E, b, bf16 in ((7, 64, False), (7, 256, False), (7, 1024, False), (3, 256, False),
+                                              (12, 256, False), (7, 256, True), (12, 256, True))]
     if "rollouts" in a.only:
         res["rollouts"] = [bench_rollouts(n, 5, max(1, a.repeats // 2)) for n in a.rollout_starts]
     if "trainer" in a.only:

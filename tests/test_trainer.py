@@ -137,3 +137,23 @@ def test_oracle_uses_the_true_reward_and_no_reward_phase(parts, tmp_path):
     assert torch.allclose(real["next", "reward"], data["next", "reward"][idx])  # the dataset's true reward
     with pytest.raises(ValueError, match="predict_reward=True"):
         make(parts, tmp_path / "x", reward_source="true")
+
+
+def test_compiled_sac_loss_matches_eager(parts, tmp_path):
+    eager, compiled = make(parts, tmp_path / "eager", seed=3), make(parts, tmp_path / "aot", seed=3,
+                                                                      sac_compile="aot_eager")
+    assert compiled._sac_forward is not compiled.sac_loss  # the wrapper the update calls
+    eager.collect()
+    batches = [eager.sample_batch() for _ in range(3)]
+    for trainer in (eager, compiled):
+        torch.manual_seed(11)  # the same action samples inside SACLoss
+        outs = [trainer.sac_update(b.clone()) for b in batches]
+    for a, b in zip(params(eager), params(compiled)):
+        assert torch.allclose(a, b, atol=1e-5)
+    assert torch.isfinite(outs[-1]["loss_qvalue"])
+    # the checkpointed state is the plain module's: no "_orig_mod." prefixes from the compiled wrapper
+    assert all(not k.startswith("_orig_mod") for k in compiled.sac_loss.state_dict())
+    with pytest.raises(ValueError, match="unknown torch.compile backend 'nope'"):
+        make(parts, tmp_path / "bad", sac_compile="nope")
+    for t in (eager, compiled):
+        t.close()

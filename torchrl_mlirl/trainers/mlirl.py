@@ -57,7 +57,7 @@ from ..modules import GaussianEnsemble, make_qvalue, make_reward_model, make_sac
 from ..objectives import MLIRLRewardLoss
 from ..optim import adam
 from ..tasks import get_task
-from .sac import sac_step
+from .sac import compile_loss, sac_step
 
 
 METHOD_NAMES = {"learned": "mlirl", "true": "oracle", "fixed": "transfer"}
@@ -112,6 +112,8 @@ class MLIRLTrainer:
                                 alpha_init=cfg.alpha_init, target_entropy=target_entropy, delay_qvalue=True,
                                 action_spec=self.actor.spec)
         self.sac_loss.make_value_estimator(gamma=cfg.gamma)
+        # the loss the update calls; compiled or not, the parameters and the checkpointed state are self.sac_loss's
+        self._sac_forward = compile_loss(self.sac_loss, cfg.sac_compile)
         self.target_updater = SoftUpdate(self.sac_loss, tau=cfg.tau)
         self.sac_optim = adam(self.sac_loss.parameters(), lr=cfg.lr)
         self.reward = make_reward_model(d, a, cfg.reward_hidden, output_clamp=cfg.reward_clamp,
@@ -216,7 +218,7 @@ class MLIRLTrainer:
 
     def sac_update(self, batch: TensorDict) -> TensorDict:
         """One SAC step (actor, critics and α in one backward) and the target update."""
-        return sac_step(self.sac_loss, self.sac_optim, self.target_updater, batch)
+        return sac_step(self._sac_forward, self.sac_optim, self.target_updater, batch)
 
     @torch.no_grad()
     def agent_batch(self) -> TensorDict:

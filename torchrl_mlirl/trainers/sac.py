@@ -28,7 +28,7 @@ from tensordict import TensorDict
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs.utils import ExplorationType
-from torchrl.objectives import SACLoss, SoftUpdate
+from torchrl.objectives import LossModule, SACLoss, SoftUpdate
 from tqdm.auto import tqdm
 
 from ..checkpoint import atomic_save, rng_state, safe_load, set_rng_state
@@ -50,10 +50,32 @@ TRANSITION_KEYS = (
 )
 
 
+def compile_loss(loss_module: LossModule, backend: str | None):
+    """``loss_module`` under ``torch.compile(backend=backend)`` (forward and its backward), or itself for ``None``.
+
+    The compiled wrapper shares the module's parameters and state, so optimisers, target updaters and checkpoints
+    keep using ``loss_module``. Example::
+
+        >>> from torchrl.objectives import SACLoss
+        >>> from torchrl_mlirl.modules import make_qvalue, make_sac_actor
+        >>> actor, qvalue = make_sac_actor(3, 1, (8,)), make_qvalue(3, 1, (8,))
+        >>> loss = SACLoss(actor, qvalue, action_spec=actor.spec)
+        >>> compile_loss(loss, None) is loss
+        True
+    """
+    if backend is None:
+        return loss_module
+    if backend not in torch._dynamo.list_backends(exclude_tags=()):
+        raise ValueError(f"unknown torch.compile backend {backend!r}; available: "
+                         f"{sorted(torch._dynamo.list_backends(exclude_tags=()))}")
+    return torch.compile(loss_module, backend=backend)
+
+
 def sac_step(loss_module: SACLoss, optimizer: torch.optim.Optimizer, target_updater: SoftUpdate,
              batch: TensorDict) -> TensorDict:
     """One SAC update: actor, critics and α in a single backward (their gradients do not interact: the actor
-    loss uses detached critic parameters and the α loss a detached log-prob), then the target update."""
+    loss uses detached critic parameters and the α loss a detached log-prob), then the target update.
+    ``loss_module`` may be the :func:`compile_loss` wrapper of the ``SACLoss`` that ``target_updater`` tracks."""
     out = loss_module(batch)
     loss = out["loss_actor"] + out["loss_qvalue"] + out["loss_alpha"]
     optimizer.zero_grad(set_to_none=True)
