@@ -153,6 +153,9 @@ def test_compiled_sac_loss_matches_eager(parts, tmp_path):
     assert torch.isfinite(outs[-1]["loss_qvalue"])
     # the checkpointed state is the plain module's: no "_orig_mod." prefixes from the compiled wrapper
     assert all(not k.startswith("_orig_mod") for k in compiled.sac_loss.state_dict())
+    torch._dynamo.utils.counters.clear()
+    assert compiled.train()["iterations"] == 4  # whole iterations: collection, relabelled batches, reward phase
+    assert torch._dynamo.utils.counters["frames"]["total"] <= 1  # 32 more updates, at most one recompile
     with pytest.raises(ValueError, match="unknown torch.compile backend 'nope'"):
         make(parts, tmp_path / "bad", sac_compile="nope")
     for t in (eager, compiled):
