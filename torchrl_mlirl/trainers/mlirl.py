@@ -323,7 +323,8 @@ class MLIRLTrainer:
         """Run until ``num_iters`` iterations in total (default ``config.num_iters``); returns the summary."""
         cfg, st = self.cfg, self.state
         total = num_iters if num_iters is not None else cfg.num_iters
-        bar = tqdm(total=total, initial=st["iteration"], desc=f"ML-IRL {self.task.name}", unit="iter")
+        bar = tqdm(total=total, initial=st["iteration"], unit="iter",
+                   desc=f"{METHOD_NAMES[self.cfg.reward_source]} {self.task.name}")
         t0 = time.perf_counter()
         try:
             while st["iteration"] < total:
