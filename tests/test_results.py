@@ -4,7 +4,7 @@ from pathlib import Path
 
 import pytest
 
-from torchrl_mlirl.results import aggregate, load_summaries
+from torchrl_mlirl.results import aggregate, load_summaries, results_markdown
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -27,6 +27,12 @@ def test_aggregate_means_over_seeds():
     assert m["percent_mean"] == pytest.approx(70) and m["best_percent_mean"] == pytest.approx(92.5)
     assert m["last3_percent_mean"] == pytest.approx(60)
     assert by[("bc", 1)]["pearson_mean"] is None
+    assert m["reward_from"] == []
+    transfer = {**run("hopper", "transfer", 0, 900, 950), "dataset": "medium",
+                "config": {"reward_path": "/runs/hopper-medium-expert-mlirl-d5-s0/checkpoint.pt"}}
+    (row,) = aggregate([transfer])
+    assert row["reward_from"] == ["hopper-medium-expert-mlirl-d5-s0"]
+    assert "r_θ of `hopper-medium-expert-mlirl-d5-s0`" in results_markdown([row], "cmd")
 
 
 def test_script_writes_table_and_charts(tmp_path):

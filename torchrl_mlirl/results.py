@@ -67,6 +67,9 @@ def aggregate(summaries: list[dict]) -> list[dict]:
             row[name], _ = _stat([100 * r[field] / r["demonstrator_return"] for r in runs if r.get(field) is not None])
         row["rescored_episodes"] = sorted({r["rescored_episodes"] for r in runs if "rescored_episodes" in r})
         row["steps"] = sorted({r.get("sac_updates") or r.get("gradient_steps") or 0 for r in runs})
+        # transfer cells: the ML-IRL run(s) whose frozen r_θ labelled the data (the reward file's folder)
+        row["reward_from"] = sorted({Path(r["config"]["reward_path"]).parent.name for r in runs
+                                     if r.get("config", {}).get("reward_path")})
         rows.append(row)
     return rows
 
@@ -99,6 +102,12 @@ def results_markdown(rows: list[dict], command: str) -> str:
                      f"{_fmt(r['final_mean'], r['final_std'])} | "
                      f"{_fmt(r['percent_mean'], r['percent_std'])} | {last3} | {best} | {rescored} | "
                      f"{_fmt(r['d4rl_mean'], r['d4rl_std'])} | {_fmt(r['pearson_mean'], r['pearson_std'], 2)} |")
+    sources = [r for r in rows if r["reward_from"]]
+    if sources:
+        lines += ["", "Reward transfer (paper Fig. 4): model-based SAC with the penalty on the dataset of the row, its "
+                  "reward the frozen r_θ of an ML-IRL run on another dataset; the true reward is not used, and the "
+                  "reward Pearson is that r_θ's on held-out expert transitions.", ""]
+        lines += [f"- {r['task']} {r['dataset']} transfer: r_θ of `{'`, `'.join(r['reward_from'])}`" for r in sources]
     return "\n".join(lines) + "\n"
 
 
