@@ -463,7 +463,8 @@ def markdown(res: dict) -> str:
     if "sac" in res:
         lines += ["### 1. SAC update (3×256 nets; ms median / min)", "",
                   "| task | batch | ours (SACLoss, fused Adam) | plain PyTorch (fused Adam) | ours / plain | "
-                  "ours, `sac_compile=\"aot_eager\"` | that / plain | ours, default Adam | plain, default Adam | ours / plain (default Adam) | fused-Adam gain | "
+                  "ours, `sac_compile=\"aot_eager\"` | that / plain | ours, default Adam | plain, default Adam | "
+                  "ours / plain (default Adam) | fused-Adam gain | "
                   "GEMM-bound limit | ours / limit | ours, samples/s vs batch 256 |", "|" + "---|" * 14]
         per_sample = {(r["task"], r["batch"]): r["ours"]["median_ms"] / r["batch"] for r in res["sac"]}
         for r in res["sac"]:
