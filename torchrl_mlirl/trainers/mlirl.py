@@ -324,7 +324,7 @@ class MLIRLTrainer:
         cfg, st = self.cfg, self.state
         total = num_iters if num_iters is not None else cfg.num_iters
         bar = tqdm(total=total, initial=st["iteration"], unit="iter",
-                   desc=f"{METHOD_NAMES[self.cfg.reward_source]} {self.task.name}")
+                   desc=f"{METHOD_NAMES[cfg.reward_source]} {self.task.name}")
         t0 = time.perf_counter()
         try:
             while st["iteration"] < total:

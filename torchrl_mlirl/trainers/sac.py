@@ -65,9 +65,9 @@ def compile_loss(loss_module: LossModule, backend: str | None):
     """
     if backend is None:
         return loss_module
-    if backend not in torch._dynamo.list_backends(exclude_tags=()):
-        raise ValueError(f"unknown torch.compile backend {backend!r}; available: "
-                         f"{sorted(torch._dynamo.list_backends(exclude_tags=()))}")
+    backends = torch._dynamo.list_backends(exclude_tags=())
+    if backend not in backends:
+        raise ValueError(f"unknown torch.compile backend {backend!r}; available: {sorted(backends)}")
     return torch.compile(loss_module, backend=backend)
 
 
