@@ -56,3 +56,53 @@ def test_errors():
         loss_fn(TensorDict(expert=side(4, 0, 0)))
     with pytest.raises(KeyError, match="lacks"):
         loss_fn(TensorDict(expert=side(4, 0, 0), policy=side(4, 0, 1).exclude("action")))
+
+
+def test_objective_and_penalty_equal_the_formulas_by_hand():
+    """With a deterministic actor, J and the gradient penalty follow the paper's formulas term by term."""
+    from tensordict.nn import TensorDictModule
+    from torch import nn
+
+    torch.manual_seed(0)
+    actor = TensorDictModule(nn.Sequential(nn.Linear(11, 3), nn.Tanh()), ["observation"], ["action"])
+    nu_net = make_qvalue(11, 3, (32, 32))
+    alpha, gamma, n_e, n_r = 0.2, 0.9, 8, 12
+    loss_fn = ValueDICELoss(actor, nu_net, gamma=gamma, replay_regularization=alpha, grad_penalty_coef=3.0)
+    expert, replay = side(n_e, 1.0, 0), side(n_r, -1.0, 1)
+    replay["next", "terminated"][:3] = True
+    torch.manual_seed(5)
+    out = loss_fn(TensorDict(expert=expert, policy=replay))
+
+    def nu(s, a):
+        return nu_net(TensorDict(observation=s, action=a, batch_size=s.shape[:1]))["state_action_value"].squeeze(-1)
+
+    def pi(s):
+        return actor(TensorDict(observation=s, batch_size=s.shape[:1]))["action"]
+
+    def diff(td):
+        not_done = 1.0 - td["next", "terminated"].float().squeeze(-1)
+        return nu(td["observation"], td["action"]) - gamma * not_done * nu(td["next", "observation"],
+                                                                            pi(td["next", "observation"]))
+
+    with torch.no_grad():
+        d_e, d_r = diff(expert), diff(replay)
+        j = (torch.log((1 - alpha) * d_e.exp().mean() + alpha * d_r.exp().mean())
+             - (1 - alpha) * (1 - gamma) * nu(expert["observation"], pi(expert["observation"])).mean()
+             - alpha * d_r.mean())
+    torch.testing.assert_close(out["objective"], j)
+    torch.testing.assert_close(out["loss_actor"], -j)
+
+    torch.manual_seed(5)
+    eps = torch.rand(2 * n_e, 1)
+    pens = []
+    for (s_e, a_e), (s_r, a_r), e in (((expert["observation"], expert["action"]),
+                                       (replay["observation"][:n_e], replay["action"][:n_e]), eps[:n_e]),
+                                      ((expert["next", "observation"], pi(expert["next", "observation"])),
+                                       (replay["next", "observation"][:n_e], pi(replay["next", "observation"][:n_e])),
+                                       eps[n_e:])):
+        s = (e * s_e + (1 - e) * s_r).detach().requires_grad_(True)
+        a = (e * a_e + (1 - e) * a_r).detach().requires_grad_(True)
+        gs, ga = torch.autograd.grad(nu(s, a).sum(), [s, a])
+        pens.append(((torch.cat([gs, ga], -1).norm(dim=-1) - 1) ** 2).mean())
+    torch.testing.assert_close(out["grad_penalty"], (pens[0] + pens[1]) / 2)
+    torch.testing.assert_close(out["loss_nu"], j + 3.0 * (pens[0] + pens[1]) / 2)

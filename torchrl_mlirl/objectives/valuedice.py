@@ -7,7 +7,8 @@ ValueDICE matches the policy's state-action distribution to the expert's through
 
 with "replay regularisation" α: the log-mean-exp runs over the expert pairs (weight 1 − α) and offline dataset pairs
 (weight α). ν minimises J (plus a gradient penalty), π maximises it. Each loss term is computed with the other
-network's parameters detached, so ``loss_nu + loss_actor`` can go through one backward.
+network's parameters detached, so ``loss_nu + loss_actor`` can go through one backward. A step makes one actor call
+(π at the next states and at s0) and three ν calls (ν's terms, the actor's terms with ν detached, the penalty).
 
 Choices the paper leaves open, made here: the initial-state distribution s0 is the expert batch's states (as the
 authors' code does); actions of π are reparameterised samples of the tanh-Gaussian actor; the gradient penalty is
@@ -111,51 +112,48 @@ class ValueDICELoss(LossModule):
         with params.to_module(self.actor_network):
             return self.actor_network(TensorDict({k.observation: obs}, batch_size=obs.shape[:-1])).get(k.action)
 
-    def _objective(self, expert, policy, nu_params, actor_params) -> torch.Tensor:
-        k = self.tensor_keys
-        g = self.gamma
-
-        def diff(side):
-            s, a, s2 = side.get(k.observation), side.get(k.action), side.get(("next", k.observation))
-            not_done = 1.0 - side.get(("next", k.terminated)).reshape(side.shape).float()
-            return self._nu(s, a, nu_params) - g * not_done * self._nu(s2, self._act(s2, actor_params), nu_params)
-
-        d_e, d_r = diff(expert), diff(policy)
-        s0 = expert.get(k.observation)
-        linear = ((1 - self.alpha) * (1 - g) * self._nu(s0, self._act(s0, actor_params), nu_params).mean()
-                  + self.alpha * d_r.mean())
+    def _objective(self, nu_sa, nu_pi, not_done, n_e) -> torch.Tensor:
+        """J from ν at the data pairs ``[expert; replay]`` and at ``[(s'_e, π); (s'_r, π); (s0, π)]``."""
+        g, n = self.gamma, not_done.shape[0]
+        diff = nu_sa - g * not_done * nu_pi[:n]
+        d_e, d_r = diff[:n_e], diff[n_e:]
+        linear = (1 - self.alpha) * (1 - g) * nu_pi[n:].mean() + self.alpha * d_r.mean()
         # log of the (1 − α, α)-weighted mean of exp(diff), computed stably
         log_w = torch.cat([torch.full_like(d_e, math.log(1 - self.alpha) - math.log(d_e.numel())),
                            torch.full_like(d_r, (math.log(self.alpha) if self.alpha > 0 else -math.inf)
                                            - math.log(d_r.numel()))])
-        nonlinear = torch.logsumexp(log_w + torch.cat([d_e, d_r]), 0)
-        return nonlinear - linear
+        return torch.logsumexp(log_w + diff, 0) - linear
 
-    def _grad_penalty(self, expert, policy) -> torch.Tensor:
-        k = self.tensor_keys
-        pen = []
-        with torch.no_grad():
-            a2_e = self._act(expert.get(("next", k.observation)), self.actor_network_params.detach())
-            a2_r = self._act(policy.get(("next", k.observation)), self.actor_network_params.detach())
-        n = min(expert.numel(), policy.numel())
-        for (se, ae), (sr, ar) in (((expert.get(k.observation)[:n], expert.get(k.action)[:n]),
-                                     (policy.get(k.observation)[:n], policy.get(k.action)[:n])),
-                                    ((expert.get(("next", k.observation))[:n], a2_e[:n]),
-                                     (policy.get(("next", k.observation))[:n], a2_r[:n]))):
-            eps = torch.rand(n, 1, device=se.device)
-            s = (eps * se + (1 - eps) * sr).requires_grad_(True)
-            a = (eps * ae + (1 - eps) * ar).requires_grad_(True)
-            out = self._nu(s, a, self.nu_network_params)
-            gs, ga = torch.autograd.grad(out.sum(), [s, a], create_graph=True)
-            pen.append(((torch.cat([gs, ga], -1).norm(dim=-1) - 1) ** 2).mean())
-        return sum(pen) / len(pen)
+    def _grad_penalty(self, s, a, s2, a2, n_e) -> torch.Tensor:
+        """Mean ``(‖∇ν‖ − 1)²`` over interpolates of expert and replay ``(s, a)`` and ``(s', π(s'))``."""
+        m = min(n_e, s.shape[0] - n_e)
+        expert = torch.cat([s[:m], s2[:m]]), torch.cat([a[:m], a2[:m]])
+        replay = torch.cat([s[n_e:n_e + m], s2[n_e:n_e + m]]), torch.cat([a[n_e:n_e + m], a2[n_e:n_e + m]])
+        eps = torch.rand(2 * m, 1, device=s.device)
+        s_mix, a_mix = ((eps * e + (1 - eps) * r).requires_grad_(True) for e, r in zip(expert, replay))
+        gs, ga = torch.autograd.grad(self._nu(s_mix, a_mix, self.nu_network_params).sum(), [s_mix, a_mix],
+                                     create_graph=True)
+        return ((torch.cat([gs, ga], -1).norm(dim=-1) - 1) ** 2).mean()
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         k = self.tensor_keys
         needed = [k.observation, k.action, ("next", k.observation), ("next", k.terminated)]
         expert, policy = (transition_side(tensordict, key, needed, "ValueDICELoss") for key in (k.expert, k.policy))
-        j_nu = self._objective(expert, policy, self.nu_network_params, self.actor_network_params.detach())
-        j_pi = self._objective(expert, policy, self.nu_network_params.detach(), self.actor_network_params)
-        gp = self._grad_penalty(expert, policy) if self.gp_coef > 0 else torch.zeros(())
+        n_e = expert.numel()
+        s, a, s2 = (torch.cat([expert.get(key).reshape(n_e, -1), policy.get(key).reshape(policy.numel(), -1)])
+                    for key in (k.observation, k.action, ("next", k.observation)))
+        not_done = 1.0 - torch.cat([expert.get(("next", k.terminated)).reshape(-1),
+                                    policy.get(("next", k.terminated)).reshape(-1)]).float()
+        # one actor call: π at s' (expert and replay) and at s0 (the expert states)
+        pi_obs = torch.cat([s2, s[:n_e]])
+        a_pi = self._act(pi_obs, self.actor_network_params)
+        # ν's own terms (actor detached) in one call; the actor's (ν detached) in another
+        nu_all = self._nu(torch.cat([s, pi_obs]), torch.cat([a, a_pi.detach()]), self.nu_network_params)
+        nu_sa, nu_pi = nu_all[: s.shape[0]], nu_all[s.shape[0]:]
+        j_nu = self._objective(nu_sa, nu_pi, not_done, n_e)
+        j_pi = self._objective(nu_sa.detach(), self._nu(pi_obs, a_pi, self.nu_network_params.detach()),
+                               not_done, n_e)
+        gp = (self._grad_penalty(s, a, s2, a_pi[: s.shape[0]].detach(), n_e) if self.gp_coef > 0
+              else torch.zeros(()))
         return TensorDict({"loss_nu": j_nu + self.gp_coef * gp, "loss_actor": -j_pi, "objective": j_nu.detach(),
                            "grad_penalty": gp.detach()}, batch_size=[])
