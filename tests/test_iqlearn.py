@@ -50,6 +50,8 @@ def test_training_raises_the_implicit_reward_of_expert_pairs():
 
 
 def test_expert_only_and_errors():
+    with pytest.raises(ValueError, match="chi2_samples"):
+        make(chi2_samples="policy")
     loss_fn = make(chi2_coef=None)
     out = loss_fn(TensorDict(expert=side(8, 0.0, 0)))
     assert "reward_policy" not in out.keys() and torch.isfinite(out["loss_qvalue"])
@@ -59,10 +61,11 @@ def test_expert_only_and_errors():
         loss_fn(TensorDict(expert=side(8, 0.0, 0).exclude(("next", "terminated"))))
 
 
-def test_critic_loss_equals_the_inverse_objective_by_hand():
+@pytest.mark.parametrize("chi2_samples", ["all", "expert"])
+def test_critic_loss_equals_the_inverse_objective_by_hand(chi2_samples):
     from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-    loss_fn = make(chi2_coef=0.5)
+    loss_fn = make(chi2_coef=0.5, chi2_samples=chi2_samples)
     expert, policy = side(16, 1.0, 0, terminal_every=4), side(16, -1.0, 1)
     with set_exploration_type(ExplorationType.DETERMINISTIC):  # V(s) without sampling noise: comparable values
         out = loss_fn(TensorDict(expert=expert, policy=policy))
@@ -76,8 +79,10 @@ def test_critic_loss_equals_the_inverse_objective_by_hand():
 
         y = loss_fn._q(expert["observation"], expert["action"], loss_fn.qvalue_network_params) - 0.99 * next_v(expert)
         value = torch.cat([V(t["observation"]) - 0.99 * next_v(t) for t in (expert, policy)]).mean()
-        expected = -y.mean() + value + y.pow(2).mean() / (4 * 0.5)
         q_policy = loss_fn._q(policy["observation"], policy["action"], loss_fn.qvalue_network_params)
-        reward_policy = (q_policy - 0.99 * next_v(policy)).mean()
+        y_policy = q_policy - 0.99 * next_v(policy)
+        chi2 = (torch.cat([y, y_policy]) if chi2_samples == "all" else y).pow(2).mean() / (4 * 0.5)
+        expected = -y.mean() + value + chi2
+        reward_policy = y_policy.mean()
     assert torch.allclose(out["loss_qvalue"], expected, atol=1e-5)
     assert torch.allclose(out["reward_policy"], reward_policy, atol=1e-5)

@@ -3,14 +3,18 @@
 With the soft value ``V(s) = E_{a~π}[Q(s, a) − α log π(a|s)]`` and ``y(s, a, s') = Q(s, a) − γ(1 − d) V(s')`` (the
 implicit reward), the critic minimises the χ²-regularised inverse objective
 
-    loss_qvalue = −E_expert[y] + E_ρ[V(s) − γ(1 − d) V(s')] + 1/(4c) · E_expert[y²]
+    loss_qvalue = −E_expert[y] + E_ρ[V(s) − γ(1 − d) V(s')] + 1/(4c) · E[y²]   (E[y²]: see ``chi2_samples``)
 
 and the actor is the soft-greedy policy of Q (SAC's actor loss ``E_ρ[α log π(ã|s) − Q(s, ã)]``).
 
 Choices the paper leaves open, made here: ρ (the "policy" distribution of the value term) is the mixture of the
 expert batch and an optional ``policy`` batch of offline dataset transitions (expert only if absent: the paper's
-offline setting); one Q-network without a target network; a fixed temperature ``alpha``; the χ² term on expert
-pairs; terminal states bootstrap nothing (``1 − terminated``). The recovered reward is ``y`` (see ``reward``).
+offline setting); one Q-network without a target network; a fixed temperature ``alpha``; terminal states bootstrap
+nothing (``1 − terminated``). The χ² term runs over all pairs of the batch, expert and dataset (``chi2_samples="all"``,
+the authors' ``regularize`` option, on in their offline code), or over the expert pairs only (``"expert"``, the
+paper's formula). Without a bound on y at the dataset pairs, their implicit reward is free to fall: in the committed
+hopper run with ``"expert"`` it went from 0.3 to −4.8·10⁴ in 100k steps while the expert's stayed near 0, and Q at the
+actor's actions with it (``loss_actor`` 105 → 3.5·10⁵). The recovered reward is ``y`` (see ``reward``).
 
 Example:
     >>> import torch
@@ -49,6 +53,7 @@ class IQLearnLoss(LossModule):
         gamma: discount.
         alpha: fixed entropy temperature.
         chi2_coef: ``c`` of the χ² regulariser ``1/(4c)·E[y²]`` (``None`` disables it).
+        chi2_samples: the pairs of the χ² expectation: ``"all"`` (expert and ``policy``) or ``"expert"``.
 
     Input: sub-TensorDicts ``expert`` and (optional) ``policy`` with ``observation``, ``action``,
     ``("next", "observation")`` and ``("next", "terminated")``. Output: ``loss_qvalue``, ``loss_actor`` and the
@@ -88,9 +93,11 @@ class IQLearnLoss(LossModule):
     target_qvalue_network_params: TensorDictParams
 
     def __init__(self, actor_network: TensorDictModule, qvalue_network: TensorDictModule, *, gamma: float = 0.99,
-                 alpha: float = 0.01, chi2_coef: float | None = 0.5):
+                 alpha: float = 0.01, chi2_coef: float | None = 0.5, chi2_samples: str = "all"):
+        if chi2_samples not in ("all", "expert"):
+            raise ValueError(f"chi2_samples must be 'all' or 'expert', got {chi2_samples!r}")
         super().__init__()
-        self.gamma, self.alpha, self.chi2_coef = float(gamma), float(alpha), chi2_coef
+        self.gamma, self.alpha, self.chi2_coef, self.chi2_samples = float(gamma), float(alpha), chi2_coef, chi2_samples
         self.convert_to_functional(actor_network, "actor_network", create_target_params=False)
         self.convert_to_functional(qvalue_network, "qvalue_network", create_target_params=False)
 
@@ -139,11 +146,11 @@ class IQLearnLoss(LossModule):
         not_done = 1.0 - mix.get(("next", k.terminated)).reshape(mix.shape).float()
         v_next = not_done * self._value(mix.get(("next", k.observation)))  # V(s') once for expert and policy rows
         v_now = self._value(mix.get(k.observation))
-        y_expert = self._q(expert.get(k.observation), expert.get(k.action), self.qvalue_network_params) \
-            - self.gamma * v_next[:n_e]
+        y = self._q(mix.get(k.observation), mix.get(k.action), self.qvalue_network_params) - self.gamma * v_next
+        y_expert = y[:n_e]
         loss_q = -y_expert.mean() + (v_now - self.gamma * v_next).mean()
         if self.chi2_coef:
-            loss_q = loss_q + y_expert.pow(2).mean() / (4 * self.chi2_coef)
+            loss_q = loss_q + (y if self.chi2_samples == "all" else y_expert).pow(2).mean() / (4 * self.chi2_coef)
         # actor: soft-greedy w.r.t. Q (critic parameters detached)
         obs = mix.get(k.observation)
         a, logp = self._pi(obs, self.actor_network_params)
@@ -152,7 +159,5 @@ class IQLearnLoss(LossModule):
         out = {"loss_qvalue": loss_q, "loss_actor": loss_actor, "reward_expert": y_expert.detach().mean(),
                "value_expert": v_now[:n_e].detach().mean()}
         if policy is not None:
-            with torch.no_grad():
-                q_policy = self._q(policy.get(k.observation), policy.get(k.action), self.qvalue_network_params)
-            out["reward_policy"] = (q_policy - self.gamma * v_next[n_e:].detach()).mean()
+            out["reward_policy"] = y[n_e:].detach().mean()
         return TensorDict(out, batch_size=[])

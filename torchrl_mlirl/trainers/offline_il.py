@@ -65,6 +65,8 @@ class OfflineILConfig:
     """IQ-Learn's fixed entropy temperature."""
     chi2_coef: float | None = 0.5
     """IQ-Learn's χ² regulariser coefficient ``c`` (``None``: off)."""
+    chi2_samples: str = "all"
+    """IQ-Learn's χ² pairs: ``"all"`` (expert and dataset, the authors' offline setting) or ``"expert"``."""
     replay_regularization: float = 0.1
     """ValueDICE's weight α of the dataset pairs."""
     grad_penalty_coef: float = 10.0
@@ -96,7 +98,8 @@ class OfflineILTrainer(OfflinePolicyTrainer):
         self.actor = make_sac_actor(d, a, cfg.num_cells)
         critic = make_qvalue(d, a, cfg.num_cells)
         if cfg.method == "iqlearn":
-            self.loss = IQLearnLoss(self.actor, critic, gamma=cfg.gamma, alpha=cfg.alpha, chi2_coef=cfg.chi2_coef)
+            self.loss = IQLearnLoss(self.actor, critic, gamma=cfg.gamma, alpha=cfg.alpha, chi2_coef=cfg.chi2_coef,
+                                    chi2_samples=cfg.chi2_samples)
             self.critic_key, critic_params = "loss_qvalue", self.loss.qvalue_network_params
         else:
             self.loss = ValueDICELoss(self.actor, critic, gamma=cfg.gamma,
