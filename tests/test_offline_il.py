@@ -43,3 +43,11 @@ def test_offline_il_rejects_bad_input(hopper_random, tmp_path):
         OfflineILTrainer(tiny("gail"), hopper_random, demos, tmp_path)
     with pytest.raises(ValueError, match="walker2d"):
         OfflineILTrainer(OfflineILConfig(task="walker2d"), hopper_random, demos, tmp_path)
+
+
+def test_learning_rates_default_to_each_papers(hopper_random, tmp_path):
+    assert (OfflineILConfig(method="valuedice").actor_lr, OfflineILConfig(method="valuedice").critic_lr) == (1e-5, 1e-3)
+    assert (OfflineILConfig(method="iqlearn").actor_lr, OfflineILConfig(method="iqlearn").critic_lr) == (3e-5, 3e-4)
+    demos = ExpertDemos.from_transitions(hopper_random, num_trajectories=2)
+    t = OfflineILTrainer(tiny("valuedice", actor_lr=2e-4), hopper_random, demos, tmp_path)
+    assert [g["lr"] for g in t.optim.param_groups] == [2e-4, 1e-3]

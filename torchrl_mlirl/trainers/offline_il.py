@@ -38,6 +38,8 @@ from ..optim import adam
 from .offline import OfflinePolicyTrainer
 
 METHODS = ("iqlearn", "valuedice")
+# (actor, critic) learning rates of each paper: IQ-Learn's offline setting; ValueDICE (Kostrikov et al., 2020)
+PAPER_LRS = {"iqlearn": (3e-5, 3e-4), "valuedice": (1e-5, 1e-3)}
 _KEYS = ("observation", "action", ("next", "observation"), ("next", "terminated"))
 
 
@@ -55,10 +57,10 @@ class OfflineILConfig:
     """Gradient steps."""
     batch_size: int = 256
     """Minibatch size of each side (expert and dataset)."""
-    actor_lr: float = 3e-5
-    """Actor learning rate (IQ-Learn's offline setting 3e-5; ValueDICE's paper uses 1e-5)."""
-    critic_lr: float = 3e-4
-    """Q (IQ-Learn) or ν (ValueDICE, paper: 1e-3) learning rate."""
+    actor_lr: float | None = None
+    """Actor learning rate; ``None``: the method's paper value, set on construction (IQ-Learn 3e-5, ValueDICE 1e-5)."""
+    critic_lr: float | None = None
+    """Q (IQ-Learn) or ν (ValueDICE) learning rate; ``None``: the paper's (IQ-Learn 3e-4, ValueDICE 1e-3)."""
     gamma: float = 0.99
     """Discount."""
     alpha: float = 0.01
@@ -82,6 +84,13 @@ class OfflineILConfig:
     extra: dict = field(default_factory=dict)
     """Free-form notes stored with the results."""
 
+    def __post_init__(self):
+        if self.method not in METHODS:
+            raise ValueError(f"method must be one of {METHODS}, got {self.method!r}")
+        actor_lr, critic_lr = PAPER_LRS[self.method]
+        self.actor_lr = actor_lr if self.actor_lr is None else self.actor_lr
+        self.critic_lr = critic_lr if self.critic_lr is None else self.critic_lr
+
 
 class OfflineILTrainer(OfflinePolicyTrainer):
     """IQ-Learn or ValueDICE on ``demos`` (expert side) and ``transitions`` (the offline dataset, reward unused)."""
@@ -89,8 +98,6 @@ class OfflineILTrainer(OfflinePolicyTrainer):
     def __init__(self, config: OfflineILConfig, transitions: TensorDict, demos: ExpertDemos,
                  workdir: str | os.PathLike, resume: bool = True):
         cfg = config
-        if cfg.method not in METHODS:
-            raise ValueError(f"method must be one of {METHODS}, got {cfg.method!r}")
         validate_transitions(transitions, task=cfg.task)
         self.method = cfg.method
         super().__init__(cfg, demos, workdir)
