@@ -12,9 +12,11 @@ expert batch and an optional ``policy`` batch of offline dataset transitions (ex
 offline setting); one Q-network without a target network; a fixed temperature ``alpha``; terminal states bootstrap
 nothing (``1 − terminated``). The χ² term runs over all pairs of the batch, expert and dataset (``chi2_samples="all"``,
 the authors' ``regularize`` option, on in their offline code), or over the expert pairs only (``"expert"``, the
-paper's formula). Without a bound on y at the dataset pairs, their implicit reward is free to fall: in the committed
-hopper run with ``"expert"`` it went from 0.3 to −4.8·10⁴ in 100k steps while the expert's stayed near 0, and Q at the
-actor's actions with it (``loss_actor`` 105 → 3.5·10⁵). The recovered reward is ``y`` (see ``reward``).
+paper's formula). Without a bound on y at the dataset pairs, their implicit reward is free to fall: on hopper
+medium-expert (5 demos, 100k steps) with ``"expert"`` it went from 0.3 to −4.8·10⁴ while the expert's stayed near 0,
+and Q at the actor's actions with it (``loss_actor`` 105 → 3.5·10⁵; final policy 3.5% of the demonstrator); with
+``"all"`` the same run stays bounded (dataset-pair reward −0.29 to 0.23, ``loss_actor`` 39–64; 13.3%). The recovered
+reward is ``y`` (see ``reward``).
 
 Example:
     >>> import torch
