@@ -81,7 +81,8 @@ class MLIRLConfig:
     sac_compile: str | None = None
     """``torch.compile`` backend for the SAC loss's forward and backward (``SACLoss`` only; the optimiser and target
     steps stay eager); ``None``: eager. ``"aot_eager"`` (the captured graph run op by op with eager kernels, without
-    the TensorDict and module code around them) was 1.08× faster per update on this project's CPUs; ``"inductor"`` was slower (``THROUGHPUT.md`` §1)."""
+    the TensorDict and module code around them) was 1.08× faster per update on this project's CPUs; ``"inductor"``
+    was slower (``THROUGHPUT.md`` §1)."""
     reward_source: str = "learned"
     """``"learned"``: ML-IRL (r_θ, learned from the demos). ``"true"``: the oracle baseline, model-based SAC on
     the TRUE reward (MOPO): the world model's reward head on model transitions, the dataset's reward on real

@@ -3,16 +3,16 @@
 With the soft value ``V(s) = E_{a~π}[Q(s, a) − α log π(a|s)]`` and ``y(s, a, s') = Q(s, a) − γ(1 − d) V(s')`` (the
 implicit reward), the critic minimises the χ²-regularised inverse objective
 
-    loss_qvalue = −E_expert[y] + E_ρ[V(s) − γ(1 − d) V(s')] + 1/(4c) · E[y²]   (E[y²]: see ``chi2_samples``)
+    loss_qvalue = −E_expert[y] + E_ρ[V(s) − γ(1 − d) V(s')] + 1/(4c) · E[y²]   (pairs: ``chi2_samples``)
 
 and the actor is the soft-greedy policy of Q (SAC's actor loss ``E_ρ[α log π(ã|s) − Q(s, ã)]``).
 
 Choices the paper leaves open, made here: ρ (the "policy" distribution of the value term) is the mixture of the
 expert batch and an optional ``policy`` batch of offline dataset transitions (expert only if absent: the paper's
 offline setting); one Q-network without a target network; a fixed temperature ``alpha``; terminal states bootstrap
-nothing (``1 − terminated``). The χ² term runs over all pairs of the batch, expert and dataset (``chi2_samples="all"``,
-the authors' ``regularize`` option, on in their offline code), or over the expert pairs only (``"expert"``, the
-paper's formula). Without a bound on y at the dataset pairs, their implicit reward is free to fall: on hopper
+nothing (``1 − terminated``). The χ² term runs over all pairs of the batch, expert and dataset
+(``chi2_samples="all"``, the authors' ``regularize`` option, on in their offline code), or over the expert pairs
+only (``"expert"``, the paper's formula). Without a bound on y at the dataset pairs, their implicit reward is free to fall: on hopper
 medium-expert (5 demos, 100k steps) with ``"expert"`` it went from 0.3 to −4.8·10⁴ while the expert's stayed near 0,
 and Q at the actor's actions with it (``loss_actor`` 105 → 3.5·10⁵; final policy 3.5% of the demonstrator); with
 ``"all"`` the same run stays bounded (dataset-pair reward −0.29 to 0.23, ``loss_actor`` 39–64; 13.3%). The recovered

@@ -142,6 +142,7 @@ class ValueDICELoss(LossModule):
         n_e = expert.numel()
         s, a, s2 = (torch.cat([expert.get(key).reshape(n_e, -1), policy.get(key).reshape(policy.numel(), -1)])
                     for key in (k.observation, k.action, ("next", k.observation)))
+        n = s.shape[0]
         not_done = 1.0 - torch.cat([expert.get(("next", k.terminated)).reshape(-1),
                                     policy.get(("next", k.terminated)).reshape(-1)]).float()
         # one actor call: π at s' (expert and replay) and at s0 (the expert states)
@@ -149,11 +150,11 @@ class ValueDICELoss(LossModule):
         a_pi = self._act(pi_obs, self.actor_network_params)
         # ν's own terms (actor detached) in one call; the actor's (ν detached) in another
         nu_all = self._nu(torch.cat([s, pi_obs]), torch.cat([a, a_pi.detach()]), self.nu_network_params)
-        nu_sa, nu_pi = nu_all[: s.shape[0]], nu_all[s.shape[0]:]
+        nu_sa, nu_pi = nu_all[:n], nu_all[n:]
         j_nu = self._objective(nu_sa, nu_pi, not_done, n_e)
         j_pi = self._objective(nu_sa.detach(), self._nu(pi_obs, a_pi, self.nu_network_params.detach()),
                                not_done, n_e)
-        gp = (self._grad_penalty(s, a, s2, a_pi[: s.shape[0]].detach(), n_e) if self.gp_coef > 0
+        gp = (self._grad_penalty(s, a, s2, a_pi[:n].detach(), n_e) if self.gp_coef > 0
               else torch.zeros(()))
         return TensorDict({"loss_nu": j_nu + self.gp_coef * gp, "loss_actor": -j_pi, "objective": j_nu.detach(),
                            "grad_penalty": gp.detach()}, batch_size=[])
