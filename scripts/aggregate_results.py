@@ -11,7 +11,7 @@ import sys
 from pathlib import Path
 
 from torchrl_mlirl.checkpoint import atomic_write_text
-from torchrl_mlirl.results import aggregate, bar_charts, load_summaries, results_markdown
+from torchrl_mlirl.results import aggregate, bar_charts, compare_at_step, load_summaries, results_markdown
 
 
 def main(argv=None) -> int:
@@ -19,9 +19,12 @@ def main(argv=None) -> int:
     p.add_argument("--results", default="benchmarks/results")
     p.add_argument("--out", default="benchmarks/RESULTS.md")
     a = p.parse_args(argv)
-    rows = aggregate(load_summaries(a.results))
+    summaries = load_summaries(a.results)
+    rows = aggregate(summaries)
     cmd = "python scripts/aggregate_results.py" + ("" if a.results == "benchmarks/results" else f" --results {a.results}")
-    atomic_write_text(results_markdown(rows, cmd), a.out)
+    md = results_markdown(rows, cmd, compare_at_step(summaries, by="method"),
+                          compare_at_step(summaries, by="num_demos"))
+    atomic_write_text(md, a.out)
     charts = bar_charts(rows, Path(a.out).parent)
     print(f"{len(rows)} cells -> {a.out}; charts: {[str(c) for c in charts]}")
     return 0

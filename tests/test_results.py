@@ -4,7 +4,7 @@ from pathlib import Path
 
 import pytest
 
-from torchrl_mlirl.results import aggregate, load_summaries, results_markdown
+from torchrl_mlirl.results import aggregate, compare_at_step, load_summaries, results_markdown
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -51,3 +51,26 @@ def test_script_writes_table_and_charts(tmp_path):
     assert "| hopper | medium-expert | mlirl | 5 | 1 (0) | 100,000 | 800.0 ± 0.0 | 80.0 ± 0.0 | 70.0 | 90.0 | 65.0 (20 ep.) |" in md
     assert "| walker2d | medium-expert | bc | 5 | 1 (0) | 3,000 | 300.0 ± 0.0 | 30.0 ± 0.0 | 20.0 | 40.0 | – |" in md
     assert (tmp_path / "bars_hopper.png").exists() and (tmp_path / "bars_walker2d.png").exists()
+
+
+def test_runs_are_compared_at_the_shorter_budget():
+    def with_curve(method, demos, seed, curve):
+        r = run("hopper", method, seed, curve[-1][1] * 10, 1000, demos=demos)
+        r["sac_updates"] = curve[-1][0]
+        r["curve"] = [{"sac_updates": k, "percent_of_demonstrator": v} for k, v in curve]
+        return r
+
+    five = [with_curve("mlirl", 5, 0, [(25_000, 10.0), (50_000, 80.0), (100_000, 20.0)]),
+            with_curve("mlirl", 5, 1, [(25_000, 30.0), (50_000, 60.0), (100_000, 0.0)])]
+    one = [with_curve("mlirl", 1, 0, [(25_000, 5.0), (50_000, 45.0)])]
+    bc = [with_curve("bc", 5, 0, [(20_000, 50.0), (40_000, 30.0)])]  # one demo count: no "fewer demos" row
+    by_demos = compare_at_step(five + one + bc, by="num_demos")
+    assert [(r["method"], r["num_demos"], r["steps"], r["seeds"]) for r in by_demos] == [
+        ("mlirl", 5, 50_000, [0, 1]), ("mlirl", 1, 50_000, [0])]
+    assert by_demos[0]["last"] == pytest.approx(70.0)  # the 5-demo runs at 50k, not at their end (10.0)
+    assert by_demos[0]["last3"] == pytest.approx(45.0) and by_demos[1]["last3"] == pytest.approx(25.0)
+    by_method = compare_at_step(five + one + bc, by="method")  # 5 demos: bc and mlirl at bc's 40k
+    assert [(r["method"], r["steps"], r["last"]) for r in by_method] == [("bc", 40_000, 30.0), ("mlirl", 40_000, 20.0)]
+    md = results_markdown(aggregate(five + one + bc), "cmd", by_method, by_demos)
+    assert "| hopper | medium-expert | mlirl | 50,000 | 5 | 0, 1 | 70.0 | 45.0 |" in md.split("## Fewer demos")[1]
+    assert "| hopper | medium-expert | 5 | 40,000 | bc | 0 | 30.0 | 40.0 |" in md.split("## Equal gradient steps")[1]

@@ -66,7 +66,7 @@ def aggregate(summaries: list[dict]) -> list[dict]:
                             ("rescored_percent_mean", "rescored_return")):
             row[name], _ = _stat([100 * r[field] / r["demonstrator_return"] for r in runs if r.get(field) is not None])
         row["rescored_episodes"] = sorted({r["rescored_episodes"] for r in runs if "rescored_episodes" in r})
-        row["steps"] = sorted({r.get("sac_updates") or r.get("gradient_steps") or 0 for r in runs})
+        row["steps"] = sorted({_steps(r) for r in runs})
         # transfer cells: the ML-IRL run(s) whose frozen r_θ labelled the data (the reward file's folder)
         row["reward_from"] = sorted({Path(r["config"]["reward_path"]).parent.name for r in runs
                                      if r.get("config", {}).get("reward_path")})
@@ -74,11 +74,58 @@ def aggregate(summaries: list[dict]) -> list[dict]:
     return rows
 
 
+def _steps(d: dict) -> int:
+    """Gradient steps of a summary or curve point: SAC updates (ML-IRL, oracle, transfer) or the baseline's."""
+    return d.get("sac_updates") or d.get("gradient_steps") or 0
+
+
+def compare_at_step(summaries: list[dict], by: str) -> list[dict]:
+    """The runs that differ only in ``by`` (``"num_demos"`` or ``"method"``), all read at the same gradient step.
+
+    Runs are grouped on the other cell fields (task, dataset and method or number of demos); in each group with at
+    least two values of ``by``, the step is the smallest final step count of its runs, so that a run with a shorter
+    budget is not set against a longer run's end. Per value: each run's evaluation at that step (its last curve
+    point at or before it) and the mean of its last three evaluations up to it, % of the run's demonstrator, mean
+    over seeds. Rows come grouped, most demos (or methods in name order) first.
+
+    Example:
+        >>> def s(demos, curve):  # curve: (step, % of demonstrator) per evaluation
+        ...     return {"task": "hopper", "dataset": "medium-expert", "method": "mlirl", "num_demos": demos, "seed": 0,
+        ...             "sac_updates": curve[-1][0],
+        ...             "curve": [{"sac_updates": k, "percent_of_demonstrator": v} for k, v in curve]}
+        >>> rows = compare_at_step([s(5, [(10, 20.0), (20, 90.0), (30, 40.0)]), s(1, [(10, 10.0), (20, 60.0)])],
+        ...                        by="num_demos")
+        >>> [(r["num_demos"], r["steps"], r["last"], r["last3"]) for r in rows]
+        [(5, 20, 90.0, 55.0), (1, 20, 60.0, 35.0)]
+    """
+    group_keys = [k for k in KEY if k != by]
+    groups: dict[tuple, dict] = defaultdict(lambda: defaultdict(list))
+    for s in summaries:
+        if s.get("curve"):
+            groups[tuple(s[k] for k in group_keys)][s[by]].append(s)
+    rows = []
+    for group, by_value in sorted(groups.items()):
+        if len(by_value) < 2:
+            continue
+        step = min(_steps(r) for runs in by_value.values() for r in runs)
+        for value in sorted(by_value, reverse=by == "num_demos"):
+            curves = [[c["percent_of_demonstrator"] for c in r["curve"] if _steps(c) <= step] for r in by_value[value]]
+            if not all(curves):  # a run with no evaluation by that step: nothing to compare
+                continue
+            rows.append({**dict(zip(group_keys, group)), by: value, "steps": step,
+                         "seeds": sorted(r["seed"] for r in by_value[value]),
+                         "last": float(np.mean([c[-1] for c in curves])),
+                         "last3": float(np.mean([np.mean(c[-3:]) for c in curves]))})
+    return rows
+
+
 def _fmt(m, s, digits=1) -> str:
     return "–" if m is None else f"{m:.{digits}f} ± {s:.{digits}f}"
 
 
-def results_markdown(rows: list[dict], command: str) -> str:
+def results_markdown(rows: list[dict], command: str, budget_rows: list[dict] = (),
+                     demo_rows: list[dict] = ()) -> str:
+    """The table of ``aggregate`` rows, then the ``compare_at_step`` rows by method and by demos."""
     lines = ["# Results", "", "Generated from `benchmarks/results/*.json` by", "", f"    {command}", "",
              "Mean ± std over seeds of the **last** evaluation (deterministic policy, real MuJoCo env); the best "
              "evaluation and the mean of the last three (a steadier figure where returns swing between "
@@ -108,6 +155,24 @@ def results_markdown(rows: list[dict], command: str) -> str:
                   "reward the frozen r_θ of an ML-IRL run on another dataset; the true reward is not used, and the "
                   "reward Pearson is that r_θ's on held-out expert transitions.", ""]
         lines += [f"- {r['task']} {r['dataset']} transfer: r_θ of `{'`, `'.join(r['reward_from'])}`" for r in sources]
+    label = {"method": "method", "num_demos": "demos"}
+    for title, lead, rows_at, by, note in (
+            ("Equal gradient steps", "Per task, dataset and number of demos, every method's runs", budget_rows,
+             "method", ""),
+            ("Fewer demos", "Per task, dataset and method, the runs with different numbers of demos", demo_rows,
+             "num_demos", (" The paper's point: with few demos, ML-IRL stays well above BC (a method near 0% with "
+                           "the most demos has little to lose: compare the levels, not only the drops)."))):
+        if not rows_at:
+            continue
+        group = "num_demos" if by == "method" else "method"
+        lines += ["", f"## {title}", "",
+                  (f"{lead} read at the same gradient step (the smallest final step count among them), from the "
+                   "runs' learning curves: the evaluation at that step and the mean of the last three evaluations up "
+                   f"to it, % of each run's demonstrator, mean over seeds.{note}"), "",
+                  f"| task | dataset | {label[group]} | at step | {label[by]} | seeds | % (last) | % (last 3) |",
+                  "|" + "---|" * 8]
+        lines += [f"| {r['task']} | {r['dataset']} | {r[group]} | {r['steps']:,} | {r[by]} | "
+                  f"{', '.join(map(str, r['seeds']))} | {r['last']:.1f} | {r['last3']:.1f} |" for r in rows_at]
     return "\n".join(lines) + "\n"
 
 
