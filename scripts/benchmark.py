@@ -29,6 +29,7 @@ optional extra: ``pip install -e ".[ray]"``.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import itertools
 import json
 import os
@@ -73,9 +74,16 @@ def cell_overrides(a, method: str) -> list[str]:
     return extra
 
 
+#: Config fields that do not change a result (logging, threads, checkpoint cadence, compilation): not compared.
+NOT_RESULT_FIELDS = frozenset({"logger", "num_threads", "checkpoint_every", "sac_compile"})
+
+
 def stale_cells(a, cells) -> list[str]:
-    """Finished cells whose result records another value of a setting asked for now, one line each."""
-    from train_mlirl import parse_overrides
+    """Finished cells whose result was produced under other settings than the cell would run with now, one line
+    each: the whole config (the per-task config file, the method's defaults, the ``--*set`` lists) against the one
+    the result records, fields the result does not record (older summaries) and :data:`NOT_RESULT_FIELDS` aside.
+    A transfer cell whose source ML-IRL run is gone is checked on its ``--set`` values only."""
+    from train_mlirl import build_parser, parse_overrides, run_config
 
     out = []
     for cell in cells:
@@ -83,8 +91,16 @@ def stale_cells(a, cells) -> list[str]:
         if not result.exists():
             continue
         ran = json.loads(result.read_text()).get("config", {})
-        asked = json.loads(json.dumps(parse_overrides(cell_overrides(a, cell[2]))))
-        diff = [f"{k}: {ran[k]!r} there, {v!r} asked" for k, v in asked.items() if k in ran and ran[k] != v]
+        args = build_parser().parse_args(cell_command(a, *cell)[2:])
+        now = parse_overrides(args.set)
+        try:
+            now = dataclasses.asdict(run_config(args, now))
+        except SystemExit:
+            if args.method != "transfer":
+                raise
+        now = json.loads(json.dumps(now))
+        diff = [f"{k}: {ran[k]!r} there, {v!r} asked" for k, v in sorted(now.items())
+                if k in ran and k not in NOT_RESULT_FIELDS and ran[k] != v]
         if diff:
             out.append(f"{name} ({'; '.join(diff)})")
     return out

@@ -88,7 +88,7 @@ def get_world_model(transitions, cfg, path: Path, fit_path: Path):
     return wm
 
 
-def main(argv=None) -> int:
+def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--task", default=None, help="hopper | halfcheetah | walker2d (none: the quick start)")
     p.add_argument("--dataset-type", default="medium-expert", help="medium | medium-replay | medium-expert")
@@ -114,7 +114,30 @@ def main(argv=None) -> int:
     p.add_argument("--results-dir", default=None, help="also copy summary.json and curve.png there, named by cell")
     p.add_argument("--no-resume", action="store_true", help="start over even if a checkpoint exists")
     p.add_argument("--threads", type=int, default=None)
-    a = p.parse_args(argv)
+    return p
+
+
+def run_config(a, overrides: dict):
+    """The config a run with these arguments trains under: ``BCConfig`` (bc), ``OfflineILConfig`` (iqlearn,
+    valuedice) or ``MLIRLConfig`` (the per-task config file with the method's and the ``--set`` overrides)."""
+    from torchrl_mlirl.config import load_config
+    from torchrl_mlirl.trainers import BCConfig, OfflineILConfig
+
+    if a.method in ("bc", "iqlearn", "valuedice"):
+        cls, extra = (BCConfig, {}) if a.method == "bc" else (OfflineILConfig, {"method": a.method})
+        try:
+            return cls(task=a.task, dataset=a.dataset_type, seed=a.seed, **extra, **overrides)
+        except TypeError as e:
+            raise SystemExit(f"--set for {a.method} takes {cls.__name__} fields: {e}") from None
+    if a.method == "oracle":
+        overrides = {"reward_source": "true", **overrides}
+    if a.method == "transfer":
+        overrides = {**transfer_overrides(a.reward_from), **overrides}
+    return load_config(a.task, a.dataset_type, overrides={"seed": a.seed, **overrides}, path=a.config)
+
+
+def main(argv=None) -> int:
+    a = build_parser().parse_args(argv)
     if a.threads:
         torch.set_num_threads(a.threads)
     overrides = parse_overrides(a.set)
@@ -134,10 +157,10 @@ def main(argv=None) -> int:
         return 0
 
     from torchrl_mlirl.checkpoint import check_resume_config, safe_load
-    from torchrl_mlirl.config import load_config
     from torchrl_mlirl.data import default_cache_dir
-    from torchrl_mlirl.trainers import BCConfig, BCTrainer, MLIRLTrainer, OfflineILConfig, OfflineILTrainer
+    from torchrl_mlirl.trainers import BCTrainer, MLIRLTrainer, OfflineILTrainer
 
+    cfg = run_config(a, overrides)
     demos, eval_expert = load_demos(a)
     print(f"demos: {demos.num_trajectories} trajectories, lengths {demos.lengths.tolist()}, "
           f"mean return {demos.mean_return:.1f}", flush=True)
@@ -147,24 +170,10 @@ def main(argv=None) -> int:
         shutil.rmtree(workdir)
     record_commit(workdir)
     if a.method == "bc":  # demos only: no dataset, no world model
-        try:
-            bc_cfg = BCConfig(task=a.task, dataset=a.dataset_type, seed=a.seed, **overrides)
-        except TypeError as e:
-            raise SystemExit(f"--set for bc takes BCConfig fields: {e}") from None
-        summary = BCTrainer(bc_cfg, demos, workdir).train()
+        summary = BCTrainer(cfg, demos, workdir).train()
     elif a.method in ("iqlearn", "valuedice"):  # demos + the reward-free dataset, no world model
-        try:
-            il_cfg = OfflineILConfig(task=a.task, dataset=a.dataset_type, method=a.method, seed=a.seed, **overrides)
-        except TypeError as e:
-            raise SystemExit(f"--set for {a.method} takes OfflineILConfig fields: {e}") from None
-        transitions = load_dataset(a, a.task)[1]
-        summary = OfflineILTrainer(il_cfg, transitions, demos, workdir).train()
+        summary = OfflineILTrainer(cfg, load_dataset(a, a.task)[1], demos, workdir).train()
     else:
-        if a.method == "oracle":
-            overrides = {"reward_source": "true", **overrides}
-        if a.method == "transfer":
-            overrides = {**transfer_overrides(a.reward_from), **overrides}
-        cfg = load_config(a.task, a.dataset_type, overrides={"seed": a.seed, **overrides}, path=a.config)
         ckpt = workdir / "checkpoint.pt"
         if ckpt.exists():  # the trainer checks this too, but only after the world model (maybe a new fit) is ready
             check_resume_config(safe_load(ckpt).get("config"), cfg.to_dict(), ckpt)

@@ -277,6 +277,27 @@ def test_benchmark_grid_runs_skips_and_resumes(hopper_random, tmp_path):
         benchmark.main([*args, "num_steps=7"])
 
 
+def test_benchmark_refuses_a_result_made_under_another_config_file(tmp_path):
+    """A finished cell is compared on its whole config, not only on the overrides asked for: a result made
+    before an edit of the per-task config file (here: another penalty_coef) is refused, with no --set given."""
+    import benchmark
+
+    from torchrl_mlirl.config import load_config
+
+    ran = load_config("hopper", "medium-expert", overrides={"seed": 0}).to_dict()
+    ran.update(penalty_coef=ran["penalty_coef"] + 1.0, logger="tensorboard")  # logger: not a result setting
+    del ran["horizon"]  # a field an older summary does not record is not compared
+    (tmp_path / "results").mkdir()
+    (tmp_path / "results" / "hopper-medium-expert-mlirl-d5-s0.json").write_text(json.dumps({"config": ran}))
+    args = ["--tasks", "hopper", "--methods", "mlirl", "--demos", "5", "--seeds", "0", "--experts", "unused",
+            "--results-dir", str(tmp_path / "results"), "--runs-dir", str(tmp_path / "runs"),
+            "--results-md", str(tmp_path / "RESULTS.md")]
+    with pytest.raises(SystemExit, match=r"hopper-medium-expert-mlirl-d5-s0 \(penalty_coef: [0-9.]+ there, [0-9.]+ "
+                                         r"asked\)\n"):
+        benchmark.main(args)
+    assert not (tmp_path / "runs").exists()  # refused before anything ran
+
+
 def grid_args(tmp_path, hopper_random, methods, backend, extra_set=()):
     from torchrl_mlirl.data import ExpertDemos
     from torchrl_mlirl.data.build import write_dataset
