@@ -3,8 +3,8 @@
 
 Each cell runs ``scripts/train_mlirl.py`` in its own process (``--threads 1``), in ``<runs-dir>/<cell>`` (a killed
 cell resumes from its checkpoint there), and writes ``<results-dir>/<cell>.json`` when it finishes; a rerun skips
-finished cells (and refuses to, naming them, if a finished cell's result records another value of a setting
-given now). At the end ``RESULTS.md`` and the bar charts are regenerated from the JSON files.
+finished cells (and refuses to, naming each with the field and both values, if a finished cell's result records
+other settings than the cell would run with now: per-task config file, defaults and ``--*set``). At the end ``RESULTS.md`` and the bar charts are regenerated from the JSON files.
 
     python scripts/benchmark.py --tasks hopper halfcheetah walker2d --datasets medium-expert \
         --methods mlirl bc oracle --demos 5 --seeds 0 1 --experts ../shared/experts --workers 2
