@@ -4,7 +4,8 @@
 Each cell runs ``scripts/train_mlirl.py`` in its own process (``--threads 1``), in ``<runs-dir>/<cell>`` (a killed
 cell resumes from its checkpoint there), and writes ``<results-dir>/<cell>.json`` when it finishes; a rerun skips
 finished cells (and refuses to, naming each with the field and both values, if a finished cell's result records
-other settings than the cell would run with now: per-task config file, defaults and ``--*set``). At the end ``RESULTS.md`` and the bar charts are regenerated from the JSON files.
+other settings than the cell would run with now: per-task config file, defaults and ``--*set``). At the end
+``RESULTS.md`` and the bar charts are regenerated from the JSON files.
 
     python scripts/benchmark.py --tasks hopper halfcheetah walker2d --datasets medium-expert \
         --methods mlirl bc oracle --demos 5 --seeds 0 1 --experts ../shared/experts --workers 2
@@ -74,24 +75,22 @@ def cell_overrides(a, method: str) -> list[str]:
     return extra
 
 
-#: Config fields that do not change a result (logging, threads, checkpoint cadence, compilation): not compared.
-NOT_RESULT_FIELDS = frozenset({"logger", "num_threads", "checkpoint_every", "sac_compile"})
-
-
 def stale_cells(a, cells) -> list[str]:
     """Finished cells whose result was produced under other settings than the cell would run with now, one line
     each: the whole config (the per-task config file, the method's defaults, the ``--*set`` lists) against the one
-    the result records, fields the result does not record (older summaries) and :data:`NOT_RESULT_FIELDS` aside.
+    the result records, fields the result does not record (older summaries) and ``NOT_RESULT_FIELDS`` aside.
     A transfer cell whose source ML-IRL run is gone is checked on its ``--set`` values only."""
     from train_mlirl import build_parser, parse_overrides, run_config
 
-    out = []
+    from torchrl_mlirl.checkpoint import NOT_RESULT_FIELDS
+
+    parser, out = build_parser(), []
     for cell in cells:
         name, _, result = cell_files(a, cell)
         if not result.exists():
             continue
         ran = json.loads(result.read_text()).get("config", {})
-        args = build_parser().parse_args(cell_command(a, *cell)[2:])
+        args = parser.parse_args(cell_command(a, *cell)[2:])
         now = parse_overrides(args.set)
         try:
             now = dataclasses.asdict(run_config(args, now))

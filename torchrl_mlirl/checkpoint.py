@@ -54,10 +54,10 @@ def atomic_write_json(obj: Any, path: str | os.PathLike) -> None:
     atomic_write_text(json.dumps(obj, indent=2, sort_keys=False) + "\n", path)
 
 
-#: Config fields a resumed run may change: its length, and what does not touch the training (evaluation schedule,
-#: logging, checkpoint cadence, threads, compilation).
-RESUMABLE_CHANGES = frozenset({"num_iters", "num_steps", "eval_every", "eval_episodes", "checkpoint_every", "logger",
-                               "num_threads", "sac_compile"})
+#: Config fields that do not change a run's result: logging, threads, checkpoint cadence, compilation.
+NOT_RESULT_FIELDS = frozenset({"logger", "num_threads", "checkpoint_every", "sac_compile"})
+#: Config fields a resumed run may change: its length and evaluation schedule, and :data:`NOT_RESULT_FIELDS`.
+RESUMABLE_CHANGES = NOT_RESULT_FIELDS | {"num_iters", "num_steps", "eval_every", "eval_episodes"}
 
 
 def check_resume_config(saved: dict | None, current: dict, path: str | os.PathLike) -> None:
