@@ -66,6 +66,7 @@ def _world_model_file(dataset_source: str, cfg, cache_root: Path, stopping: bool
 
 
 def get_world_model(transitions, cfg, path: Path, fit_path: Path):
+    from torchrl_mlirl.checkpoint import seed_everything
     from torchrl_mlirl.modules import FitConfig, GaussianEnsemble
     from torchrl_mlirl.tasks import get_task
 
@@ -73,6 +74,7 @@ def get_world_model(transitions, cfg, path: Path, fit_path: Path):
         print(f"world model: reusing {path}", flush=True)
         return GaussianEnsemble.load(path)
     spec = get_task(cfg.task)
+    seed_everything(cfg.seed)  # the initial weights depend on the seed alone, not on what ran before
     wm = GaussianEnsemble(spec.obs_dim, spec.act_dim, cfg.num_members, cfg.num_elites, cfg.model_hidden,
                           predict_reward=cfg.reward_source == "true")  # a reward head only for the oracle
     fit = FitConfig(holdout_fraction=cfg.model_holdout_fraction, max_holdout=cfg.model_max_holdout,
@@ -156,11 +158,12 @@ def main(argv=None) -> int:
         print(f"wall-clock {out['wall_clock_s']:.0f} s; results in {out['workdir']}")
         return 0
 
-    from torchrl_mlirl.checkpoint import check_resume_config, safe_load
+    from torchrl_mlirl.checkpoint import check_resume_config, safe_load, seed_everything
     from torchrl_mlirl.data import default_cache_dir
     from torchrl_mlirl.trainers import BCTrainer, MLIRLTrainer, OfflineILTrainer
 
     cfg = run_config(a, overrides)
+    seed_everything(cfg.seed)  # before the world model's ensemble (and anything else) is built
     demos, eval_expert = load_demos(a)
     print(f"demos: {demos.num_trajectories} trajectories, lengths {demos.lengths.tolist()}, "
           f"mean return {demos.mean_return:.1f}", flush=True)

@@ -427,3 +427,32 @@ def test_budget_gives_every_method_the_same_gradient_steps():
     assert benchmark.budget_overrides("oracle", 20_000, ["sac_updates_per_iter=500"]) == ["num_iters=40"]
     with pytest.raises(SystemExit, match="not a multiple"):
         benchmark.budget_overrides("transfer", 1_500, [])
+
+
+def test_train_mlirl_same_seed_same_run(hopper_random, tmp_path):
+    """Two CLI runs with one --seed (each with its own copy of the data, so each fits its own world model) give
+    the same world model and the same summary, bit for bit, whatever the process's RNG did before."""
+    import train_mlirl
+
+    from torchrl_mlirl.checkpoint import safe_load
+    from torchrl_mlirl.data import ExpertDemos
+    from torchrl_mlirl.data.build import write_dataset
+
+    ExpertDemos.from_transitions(hopper_random[3000:], num_trajectories=3).save(tmp_path / "demos.pt")
+    runs = []
+    for i in range(2):
+        data = tmp_path / f"copy{i}" / "hopper" / "medium-expert"
+        write_dataset(hopper_random[:3000], data, {"task": "hopper"})
+        torch.rand(i + 1)  # a different global RNG state before each run
+        assert train_mlirl.main(["--task", "hopper", "--dataset", str(data), "--demos", str(tmp_path / "demos.pt"),
+                                 "--num-demos", "2", "--seed", "3", "--workdir", str(tmp_path / f"run{i}"),
+                                 "--set", *TINY]) == 0
+        (wm,) = (data.parent / "world_models").glob("*E3-*[0-9a-f].pt")
+        summary = json.loads((tmp_path / f"run{i}" / "summary.json").read_text())
+        for k in ("wall_clock_s", "git_commit", "git_commits"):
+            summary.pop(k, None)
+        runs.append((safe_load(wm), summary))
+    (w0, s0), (w1, s1) = runs
+    assert w0["state_dict"].keys() == w1["state_dict"].keys()
+    assert all(torch.equal(w0["state_dict"][k], w1["state_dict"][k]) for k in w0["state_dict"])
+    assert s0 == s1

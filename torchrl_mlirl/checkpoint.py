@@ -104,6 +104,22 @@ def rng_state() -> dict:
     }
 
 
+def seed_everything(seed: int) -> None:
+    """Seed torch, numpy and python's ``random`` with ``seed``.
+
+    Called before any module is built (the world-model ensemble, the networks of a trainer), so that the same
+    seed gives the same initial weights, fit and run on the same machine.
+
+    Example:
+        >>> seed_everything(3); a = torch.rand(2)
+        >>> seed_everything(3); bool((torch.rand(2) == a).all())
+        True
+    """
+    torch.manual_seed(seed)
+    np.random.seed(seed % 2**32)
+    random.seed(seed)
+
+
 def set_rng_state(state: dict) -> None:
     torch.set_rng_state(state["torch"])
     _np_set_state_bytes(state["numpy"].numpy().tobytes())

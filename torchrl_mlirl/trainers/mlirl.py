@@ -46,7 +46,7 @@ from torchrl.objectives import SACLoss, SoftUpdate
 from tqdm.auto import tqdm
 
 from ..checkpoint import (atomic_save, atomic_write_json, check_resume_config, rng_state, safe_load,
-                          set_rng_state)
+                          seed_everything, set_rng_state)
 from ..config import MLIRLConfig
 from ..data.datasets import validate_transitions
 from ..data.demos import ExpertDemos
@@ -92,8 +92,7 @@ class MLIRLTrainer:
         self.workdir.mkdir(parents=True, exist_ok=True)
         if cfg.num_threads:
             torch.set_num_threads(cfg.num_threads)
-        torch.manual_seed(cfg.seed)
-        np.random.seed(cfg.seed)
+        seed_everything(cfg.seed)
         d, a = self.task.obs_dim, self.task.act_dim
         validate_transitions(transitions, task=cfg.task)
         if (world_model.obs_dim, world_model.act_dim) != (d, a):

@@ -24,6 +24,7 @@ from ..checkpoint import (
     check_resume_config,
     rng_state,
     safe_load,
+    seed_everything,
     set_rng_state,
 )
 from ..data.demos import ExpertDemos
@@ -52,7 +53,7 @@ class OfflinePolicyTrainer:
         self.demos = demos
         self.workdir = Path(workdir)
         self.workdir.mkdir(parents=True, exist_ok=True)
-        torch.manual_seed(config.seed)
+        seed_everything(config.seed)
         self.logger = make_logger(config.logger, str(self.workdir), self.method)
         self.state = {"steps": 0, "history": [], "wall_clock_s": 0.0}
         self.ckpt_path = self.workdir / "checkpoint.pt"
