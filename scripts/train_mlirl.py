@@ -57,12 +57,17 @@ def _world_model_file(dataset_source: str, cfg, cache_root: Path, stopping: bool
     key = {"dataset": dataset_source, "members": cfg.num_members, "elites": cfg.num_elites,
            **({"reward_head": True} if reward_head else {}),
            "hidden": list(cfg.model_hidden), "holdout": cfg.model_holdout_fraction,
-           "max_holdout": cfg.model_max_holdout, "seed": cfg.seed, **({"bf16": True} if cfg.model_bf16 else {})}
+           "max_holdout": cfg.model_max_holdout, "seed": model_seed(cfg), **({"bf16": True} if cfg.model_bf16 else {})}
     if stopping:
         key.update(epochs=cfg.model_max_epochs, patience=cfg.model_patience)
     digest = hashlib.sha1(json.dumps(key, sort_keys=True).encode()).hexdigest()[:10]
     tag = "-rew" if reward_head else ""
     return cache_root / "world_models" / f"{cfg.task}-{cfg.dataset}-E{cfg.num_members}{tag}-{digest}{suffix}"
+
+
+def model_seed(cfg) -> int:
+    """The seed of the world-model fit: ``model_seed``, or the run's ``seed`` when it is not set."""
+    return cfg.seed if cfg.model_seed is None else cfg.model_seed
 
 
 def get_world_model(transitions, cfg, path: Path, fit_path: Path):
@@ -74,11 +79,11 @@ def get_world_model(transitions, cfg, path: Path, fit_path: Path):
         print(f"world model: reusing {path}", flush=True)
         return GaussianEnsemble.load(path)
     spec = get_task(cfg.task)
-    seed_everything(cfg.seed)  # the initial weights depend on the seed alone, not on what ran before
+    seed_everything(model_seed(cfg))  # the initial weights depend on the seed alone, not on what ran before
     wm = GaussianEnsemble(spec.obs_dim, spec.act_dim, cfg.num_members, cfg.num_elites, cfg.model_hidden,
                           predict_reward=cfg.reward_source == "true")  # a reward head only for the oracle
     fit = FitConfig(holdout_fraction=cfg.model_holdout_fraction, max_holdout=cfg.model_max_holdout,
-                    max_epochs=cfg.model_max_epochs, patience=cfg.model_patience, seed=cfg.seed,
+                    max_epochs=cfg.model_max_epochs, patience=cfg.model_patience, seed=model_seed(cfg),
                     bf16=cfg.model_bf16,
                     checkpoint_path=str(fit_path))
     report = wm.fit(transitions, fit)
@@ -223,6 +228,10 @@ def load_demos(a):
     """The first ``--num-demos`` trajectories, and the held-out rest as transitions for the reward metric."""
     from torchrl_mlirl.data import ExpertDemos
 
+    if a.num_demos < 1:
+        raise SystemExit(f"--num-demos must be at least 1, got {a.num_demos}")
+    if a.heldout_demos < 0:
+        raise SystemExit(f"--heldout-demos must be at least 0, got {a.heldout_demos}")
     if a.demos:
         demos_all = ExpertDemos.load(a.demos)
     elif a.experts:

@@ -21,3 +21,15 @@ def test_bc_fits_expert_actions_and_resumes(experts_dir, tmp_path):
     assert resumed.train()["gradient_steps"] == 450
     for a, b in zip(tr.loss.parameters(), resumed.loss.parameters()):
         assert a.shape == b.shape and not torch.equal(a, b)  # it kept training from the checkpoint
+
+
+def test_offline_baselines_evaluate_each_of_the_final_iterations(experts_dir, tmp_path):
+    """The protocol (protocol.py): an evaluation after each of the final ``eval_last`` iterations of 1000 gradient
+    steps, their mean the run's L10 score, and the budget in the summary."""
+    demos = ExpertDemos.from_expert(experts_dir, "hopper", 1, seed=7)
+    cfg = BCConfig(task="hopper", num_steps=3000, eval_every=1500, eval_last=2, eval_episodes=1, num_cells=(16,),
+                   batch_size=32)
+    s = BCTrainer(cfg, demos, tmp_path).train()
+    assert [c["gradient_steps"] for c in s["curve"]] == [1500, 2000, 3000]
+    assert s["l10_steps"] == [2000, 3000] and s["budget"] == {"gradient_steps": 3000}
+    assert s["l10_return"] == pytest.approx((s["curve"][1]["return_mean"] + s["curve"][2]["return_mean"]) / 2)

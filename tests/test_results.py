@@ -41,15 +41,18 @@ def test_script_writes_table_and_charts(tmp_path):
 
     res = tmp_path / "results"
     res.mkdir()
-    for i, r in enumerate([run("hopper", "mlirl", 0, 800, 900), run("walker2d", "bc", 0, 300, 400)]):
+    scored = {**run("hopper", "mlirl", 0, 800, 900), "l10_percent_of_demonstrator": 75.0, "l10_within_std": 50.0}
+    for i, r in enumerate([scored, run("walker2d", "bc", 0, 300, 400)]):
         (res / f"r{i}.json").write_text(json.dumps(r))
     (res / "quickstart.json").write_text(json.dumps({"task": "InvertedPendulum-v5"}))  # not a run summary
     (res / "r0.eval.json").write_text(json.dumps({"task": "hopper", "return_mean": 650.0, "num_episodes": 20}))
     assert len(load_summaries(res)) == 2
     assert aggregate_results.main(["--results", str(res), "--out", str(tmp_path / "RESULTS.md")]) == 0
     md = (tmp_path / "RESULTS.md").read_text()
-    assert "| hopper | medium-expert | mlirl | 5 | 1 (0) | 100,000 | 800.0 ± 0.0 | 80.0 ± 0.0 | 70.0 | 90.0 | 65.0 (20 ep.) |" in md
-    assert "| walker2d | medium-expert | bc | 5 | 1 (0) | 3,000 | 300.0 ± 0.0 | 30.0 ± 0.0 | 20.0 | 40.0 | – |" in md
+    # L10 (the headline) with the seeds that have it, and the within-run std (50 of a 1000 demonstrator: 5%)
+    assert ("| hopper | medium-expert | mlirl | 5 | 1 (0) | 100,000 | 75.0 ± 0.0 (0) | 5.0 | 800.0 ± 0.0 | 80.0 ± 0.0 "
+            "| 70.0 | 90.0 | 65.0 (20 ep.) |") in md
+    assert "| walker2d | medium-expert | bc | 5 | 1 (0) | 3,000 | – | – | 300.0 ± 0.0 | 30.0 ± 0.0 | 20.0 | 40.0 | – |" in md
     assert (tmp_path / "bars_hopper.png").exists() and (tmp_path / "bars_walker2d.png").exists()
 
 

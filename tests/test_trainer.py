@@ -9,7 +9,7 @@ from torchrl_mlirl.modules import FitConfig, GaussianEnsemble
 from torchrl_mlirl.trainers import MLIRLTrainer
 
 TINY = dict(num_members=3, num_elites=2, horizon=4, rollout_batch=64, model_retain_iters=2, sac_updates_per_iter=8,
-            batch_size=64, num_iters=4, eval_every=2, eval_episodes=1, checkpoint_every=2, reward_horizon=30,
+            batch_size=64, num_iters=4, eval_every=2, eval_last=1, eval_episodes=1, checkpoint_every=2, reward_horizon=30,
             reward_rollouts_per_demo=2, num_cells=(32, 32), reward_hidden=(32, 32), logger="csv")
 
 
@@ -34,11 +34,17 @@ def params(trainer):
 
 
 def test_runs_and_writes_summary(parts, tmp_path):
-    tr = make(parts, tmp_path)
+    tr = make(parts, tmp_path, eval_last=3, num_iters=5)
     s = tr.train()
     tr.close()
-    assert s["iterations"] == 4 and s["sac_updates"] == 32 and s["reward_steps"] == 4
-    assert len(s["curve"]) == 2
+    assert s["iterations"] == 5 and s["sac_updates"] == 40 and s["reward_steps"] == 5
+    # every 2nd iteration for the curve, and each of the last 3 for the L10 score (protocol.py)
+    assert [c["iteration"] for c in s["curve"]] == [2, 3, 4, 5]
+    assert s["l10_steps"] == [24, 32, 40] and s["l10_window"] == 3 and s["l10_episodes"] == 1
+    last3 = [c["return_mean"] for c in s["curve"][1:]]
+    assert s["l10_return"] == pytest.approx(sum(last3) / 3)
+    assert s["l10_percent_of_demonstrator"] == pytest.approx(100 * s["l10_return"] / s["demonstrator_return"])
+    assert s["budget"] == {"iterations": 5, "sac_updates": 40}
     on_disk = json.loads((tmp_path / "summary.json").read_text())
     for k in ("task", "dataset", "method", "seed", "num_demos", "final_return", "best_return", "demonstrator_return",
               "percent_of_demonstrator", "d4rl_normalized", "reward_pearson", "sac_updates", "wall_clock_s", "config",
@@ -48,7 +54,7 @@ def test_runs_and_writes_summary(parts, tmp_path):
     assert on_disk["percent_of_demonstrator"] == pytest.approx(100 * s["final_return"] / s["demonstrator_return"])
     assert -1 <= on_disk["reward_pearson"] <= 1
     assert (tmp_path / "mlirl" / "scalars" / "loss_qvalue.csv").exists()
-    assert torch.load(tmp_path / "checkpoint.pt", weights_only=True)["state"]["iteration"] == 4
+    assert torch.load(tmp_path / "checkpoint.pt", weights_only=True)["state"]["iteration"] == 5
 
 
 def test_kill_and_resume_continues_exactly(parts, tmp_path):
@@ -166,3 +172,42 @@ def test_compiled_sac_loss_matches_eager(parts, tmp_path):
         make(parts, tmp_path / "bad", sac_compile="nope")
     for t in (eager, compiled):
         t.close()
+
+
+def test_critic_layer_norm_and_more_critics(parts, tmp_path):
+    """``critic_layer_norm`` puts a LayerNorm in each hidden layer of every critic and ``num_qvalue_nets`` sets how
+    many critics SACLoss keeps (their parameters stacked on a leading dim); both survive a checkpoint."""
+    tr = make(parts, tmp_path, critic_layer_norm=True, num_qvalue_nets=4, num_iters=1)
+    norms = [m for m in tr.qvalue.modules() if isinstance(m, torch.nn.LayerNorm)]
+    assert [m.normalized_shape for m in norms] == [(32,), (32,)]
+    stacked = tr.sac_loss.qvalue_network_params.flatten_keys()
+    assert all(v.shape[0] == 4 for v in stacked.values())
+    assert any("1.weight" in k for k in stacked.keys())  # the first LayerNorm's scale, per critic
+    tr.train()
+    tr.close()
+    again = make(parts, tmp_path, critic_layer_norm=True, num_qvalue_nets=4, num_iters=1)
+    assert all(torch.equal(a, b) for a, b in zip(params(tr), params(again)))
+    with pytest.raises(ValueError, match="critic_layer_norm: True there, False now"):
+        make(parts, tmp_path, num_qvalue_nets=4, num_iters=1)
+
+
+def test_actor_ema_is_the_evaluated_policy(parts, tmp_path):
+    """With ``actor_ema`` the evaluated (and saved) policy is a moving average of the trained actor, updated after
+    each SAC update; without it, the actor itself."""
+    from torchrl_mlirl.evaluation import load_actor
+
+    plain = make(parts, tmp_path / "plain", num_iters=1)
+    assert plain.policy is plain.actor
+    tr = make(parts, tmp_path / "ema", actor_ema=0.5, num_iters=1)
+    start = [p.detach().clone() for p in tr.actor.parameters()]
+    batch = tr.sample_batch() if len(tr.model_buffer) else (tr.collect(), tr.sample_batch())[1]
+    tr.sac_update(batch)
+    for e, a, s in zip(tr.policy.parameters(), tr.actor.parameters(), start):
+        assert torch.allclose(e, 0.5 * s + 0.5 * a)  # one lerp step of rate 0.5 from the initial weights
+    tr.train()
+    tr.close()
+    assert any(not torch.equal(e, a) for e, a in zip(tr.policy.parameters(), tr.actor.parameters()))
+    saved, _ = load_actor(tmp_path / "ema")
+    assert all(torch.equal(s, e) for s, e in zip(saved.parameters(), tr.policy.parameters()))
+    resumed = make(parts, tmp_path / "ema", actor_ema=0.5, num_iters=1)
+    assert all(torch.equal(r, e) for r, e in zip(resumed.policy.parameters(), tr.policy.parameters()))

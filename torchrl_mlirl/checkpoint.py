@@ -57,7 +57,8 @@ def atomic_write_json(obj: Any, path: str | os.PathLike) -> None:
 #: Config fields that do not change a run's result: logging, threads, checkpoint cadence, compilation.
 NOT_RESULT_FIELDS = frozenset({"logger", "num_threads", "checkpoint_every", "sac_compile"})
 #: Config fields a resumed run may change: its length and evaluation schedule, and :data:`NOT_RESULT_FIELDS`.
-RESUMABLE_CHANGES = NOT_RESULT_FIELDS | {"num_iters", "num_steps", "eval_every", "eval_episodes"}
+RESUMABLE_CHANGES = NOT_RESULT_FIELDS | {"num_iters", "num_steps", "eval_every", "eval_last",
+                                           "eval_episodes"}
 
 
 def check_resume_config(saved: dict | None, current: dict, path: str | os.PathLike) -> None:

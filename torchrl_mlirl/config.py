@@ -31,6 +31,10 @@ class MLIRLConfig:
     seed: int = 0
     """Seed of torch, the model env and the evaluation envs."""
     # ------------------------------------------------------------------ world model
+    model_seed: int | None = None
+    """Seed of the world-model fit (initial weights, split, bootstrap, minibatch order); ``None``: ``seed``. Runs
+    of several seeds that set one value share one fit per dataset, as the reference code does (hours saved; the
+    seeds then differ in demos, policy, reward and rollouts, not in the world model)."""
     num_members: int = 7
     """Ensemble size E."""
     num_elites: int = 5
@@ -78,6 +82,15 @@ class MLIRLConfig:
     """SAC target entropy; ``None``: −|A|/2 as the reference."""
     num_cells: tuple[int, ...] = (256, 256, 256)
     """Hidden widths of the SAC actor and critics."""
+    critic_layer_norm: bool = False
+    """A ``LayerNorm`` after each hidden layer of the critics (``make_qvalue(layer_norm=True)``)."""
+    actor_ema: float | None = None
+    """Polyak rate of a moving average of the actor's parameters, updated after every SAC update; the average is
+    then the policy that is evaluated, saved as the run's policy and rolled out for the reward phase's agent side
+    (the trained actor still collects the SAC rollouts). ``None``: the actor itself. 0.005 averages over ~200
+    updates."""
+    num_qvalue_nets: int = 2
+    """Critics of ``SACLoss``; the target and the actor's objective take their minimum (2: SAC; 10: SAC-N)."""
     sac_compile: str | None = None
     """``torch.compile`` backend for the SAC loss's forward and backward (``SACLoss`` only; the optimiser and target
     steps stay eager); ``None``: eager. ``"aot_eager"`` (the captured graph run op by op with eager kernels, without
@@ -127,8 +140,11 @@ class MLIRLConfig:
     num_iters: int = 200
     """Iterations (one rollout collection + ``sac_updates_per_iter`` SAC updates each)."""
     eval_every: int = 5
-    """Evaluate in the real env every this many iterations (and after the last)."""
-    eval_episodes: int = 5
+    """Evaluate in the real env every this many iterations, for the learning curve."""
+    eval_last: int = 10
+    """Also evaluate after each of the final this many iterations: the run's score, L10, is their mean
+    (``torchrl_mlirl.protocol``)."""
+    eval_episodes: int = 10
     """Deterministic real-env episodes per evaluation."""
     checkpoint_every: int = 5
     """Write the full checkpoint every this many iterations (and after the last)."""

@@ -25,6 +25,8 @@ import torch
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from .protocol import final_window_score
+
 
 @dataclass
 class EvalResult:
@@ -80,11 +82,15 @@ def evaluate_policy(
     return EvalResult(returns, lengths, extra={"rollouts": rollouts} if keep_rollouts else {})
 
 
-def run_summary(task: str, dataset: str, method: str, seed: int, demos, history: list[dict], **fields) -> dict:
+def run_summary(task: str, dataset: str, method: str, seed: int, demos, history: list[dict], window: int,
+                unit: int, budget: dict, **fields) -> dict:
     """The fields every run's ``summary.json`` shares (the benchmark tables read them), from its evaluation
-    ``history`` (one dict per evaluation with ``return_mean``, ``percent_of_demonstrator``, ``d4rl_normalized``);
-    ``last_k_mean`` is the mean return of the last ``last_k`` (≤ 3) evaluations. ``fields`` adds or overrides
-    method-specific ones."""
+    ``history`` (one dict per evaluation with ``return_mean``, ``percent_of_demonstrator``, ``d4rl_normalized``).
+
+    The score is L10 (``l10_*``: the mean of the evaluations after each of the final ``window`` iterations of
+    ``unit`` gradient steps, :func:`torchrl_mlirl.protocol.final_window_score`); ``budget`` is the run's fixed
+    length as its config set it. The last and the best evaluation and ``last_k_mean`` (the mean return of the last
+    ``last_k`` ≤ 3 evaluations) are kept as secondary figures. ``fields`` adds or overrides method-specific ones."""
     final = history[-1] if history else {}
     out = {"task": task, "dataset": dataset, "method": method, "seed": seed, "num_demos": demos.num_trajectories,
            "final_return": final.get("return_mean"),
@@ -93,7 +99,7 @@ def run_summary(task: str, dataset: str, method: str, seed: int, demos, history:
            "percent_of_demonstrator": final.get("percent_of_demonstrator"),
            "d4rl_normalized": final.get("d4rl_normalized"), "reward_pearson": None,
            "last_k_mean": float(np.mean([h["return_mean"] for h in history[-3:]])) if history else None,
-           "last_k": min(3, len(history))}
+           "last_k": min(3, len(history)), **final_window_score(history, window, unit), "budget": budget}
     out.update(fields)
     out["curve"] = history
     return out
@@ -104,7 +110,8 @@ def load_actor(run: str | os.PathLike, task: str | None = None) -> tuple[torch.n
 
     ``run`` is a run folder (``checkpoint.pt``, and ``summary.json`` for runs whose checkpoint has no config) or a
     checkpoint file of any trainer here (ML-IRL, oracle, transfer, BC, IQ-Learn, ValueDICE): their loss modules all
-    keep the actor's parameters under ``actor_network_params``. The task comes from the run's config unless given.
+    keep the actor's parameters under ``actor_network_params``; a run with ``actor_ema`` gives its moving average
+    (checkpoint entry ``actor_ema``), the policy it evaluated. The task comes from the run's config unless given.
     Returns ``(actor, config)``; the actor maps ``observation [*B, obs_dim]`` to ``action [*B, act_dim]``.
 
     Example (a checkpoint written by hand; trainers write ``workdir/checkpoint.pt``):
@@ -146,6 +153,8 @@ def load_actor(run: str | os.PathLike, task: str | None = None) -> tuple[torch.n
         raise ValueError(f"{ckpt}: no actor parameters (keys {prefix}*) in its loss state")
     spec = get_task(config["task"])
     actor = make_sac_actor(spec.obs_dim, spec.act_dim, tuple(config.get("num_cells", (256, 256, 256))))
+    if "actor_ema" in ck:
+        weights = ck["actor_ema"]
     try:
         actor.load_state_dict(weights)
     except RuntimeError as e:

@@ -107,7 +107,7 @@ def run_quickstart(workdir: str | Path = "runs/quickstart", seed: int = 0, overr
     plot_curve(summary, workdir / "curve.png")
     env = make_real_env(TASK, seed=seed + 8_000_000)  # the same 10 evaluation episodes for all three policies
     scores = {name: evaluate_policy(env, policy, 10).mean
-              for name, policy in (("learned", trainer.actor), ("demonstrator", _ControllerPolicy(K)), ("random", None))}
+              for name, policy in (("learned", trainer.policy), ("demonstrator", _ControllerPolicy(K)), ("random", None))}
     out = {"task": spec.env_id, "learned_return": scores["learned"], "demonstrator_return": scores["demonstrator"],
            "random_return": scores["random"], "last_training_eval": summary["final_return"],
            "best_training_eval": summary["best_return"],

@@ -1,16 +1,17 @@
 """Aggregating run summaries (``benchmarks/results/*.json``) into ``RESULTS.md`` and per-task bar charts.
 
 Every number in the table comes from the JSON files: per cell (task × dataset × method × demos), mean ± std over
-seeds of the final evaluation (the best one and the mean of the last three stated separately), as % of the
-demonstrator's return and D4RL-normalised.
+seeds of the L10 score (``torchrl_mlirl.protocol``: the mean of the evaluations after each of a run's final 10
+iterations) as % of the demonstrator's return, the headline column; the final evaluation, the best one and the mean
+of the last three are secondary columns.
 
 Example:
     >>> from torchrl_mlirl.results import aggregate
     >>> rows = aggregate([{"task": "hopper", "dataset": "medium-expert", "method": "bc", "num_demos": 5, "seed": 0,
     ...                    "final_return": 900.0, "best_return": 1000.0, "demonstrator_return": 3000.0,
     ...                    "percent_of_demonstrator": 30.0, "d4rl_normalized": 28.3}])
-    >>> rows[0]["percent_mean"], rows[0]["num_seeds"]
-    (30.0, 1)
+    >>> rows[0]["percent_mean"], rows[0]["num_seeds"], rows[0]["l10_percent_mean"]  # no L10: an older run
+    (30.0, 1, None)
 """
 
 from __future__ import annotations
@@ -20,6 +21,8 @@ from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
+
+from .protocol import _steps as protocol_steps
 
 KEY = ("task", "dataset", "method", "num_demos")
 
@@ -60,11 +63,15 @@ def aggregate(summaries: list[dict]) -> list[dict]:
         row["num_seeds"] = len(runs)
         row["seeds"] = sorted(r["seed"] for r in runs)
         for name, field in (("final", "final_return"), ("best", "best_return"), ("percent", "percent_of_demonstrator"),
-                            ("d4rl", "d4rl_normalized"), ("pearson", "reward_pearson")):
+                            ("d4rl", "d4rl_normalized"), ("pearson", "reward_pearson"),
+                            ("l10_percent", "l10_percent_of_demonstrator")):
             row[f"{name}_mean"], row[f"{name}_std"] = _stat([r.get(field) for r in runs])
         for name, field in (("best_percent_mean", "best_return"), ("last3_percent_mean", "last_k_mean"),
                             ("rescored_percent_mean", "rescored_return")):
             row[name], _ = _stat([100 * r[field] / r["demonstrator_return"] for r in runs if r.get(field) is not None])
+        row["l10_seeds"] = sorted(r["seed"] for r in runs if r.get("l10_percent_of_demonstrator") is not None)
+        row["l10_within_std_percent"], _ = _stat([100 * r["l10_within_std"] / r["demonstrator_return"] for r in runs
+                                                  if r.get("l10_within_std") is not None])
         row["rescored_episodes"] = sorted({r["rescored_episodes"] for r in runs if "rescored_episodes" in r})
         row["steps"] = sorted({_steps(r) for r in runs})
         # transfer cells: the ML-IRL run(s) whose frozen r_θ labelled the data (the reward file's folder)
@@ -76,7 +83,7 @@ def aggregate(summaries: list[dict]) -> list[dict]:
 
 def _steps(d: dict) -> int:
     """Gradient steps of a summary or curve point: SAC updates (ML-IRL, oracle, transfer) or the baseline's."""
-    return d.get("sac_updates") or d.get("gradient_steps") or 0
+    return protocol_steps(d)
 
 
 def compare_at_step(summaries: list[dict], by: str) -> list[dict]:
@@ -127,25 +134,34 @@ def results_markdown(rows: list[dict], command: str, budget_rows: list[dict] = (
                      demo_rows: list[dict] = ()) -> str:
     """The table of ``aggregate`` rows, then the ``compare_at_step`` rows by method and by demos."""
     lines = ["# Results", "", "Generated from `benchmarks/results/*.json` by", "", f"    {command}", "",
-             "Mean ± std over seeds of the **last** evaluation (deterministic policy, real MuJoCo env); the best "
-             "evaluation and the mean of the last three (a steadier figure where returns swing between "
-             "evaluations) are given separately. % is of the demonstrator's return (the mean return of the run's "
+             "**L10** (the headline): mean ± std over seeds of each run's L10 score, the mean of the evaluations "
+             "after each of its final 10 iterations (10 deterministic real-env episodes each; "
+             "`torchrl_mlirl/protocol.py`), with the seeds that have one; '–' for runs made before this protocol "
+             "(evaluated every 10 iterations). 'within-run std': the std of those 10 evaluations, mean over seeds: "
+             "how much a run swings between iterations. Secondary columns: the **last** evaluation (mean ± std over "
+             "seeds), the best evaluation and the mean of the last three. % is of the demonstrator's return (the "
+             "mean return of the run's "
              "own demos); D4RL-normalised uses D4RL's random/expert references. '% (final policy, re-scored)': "
              "the last checkpoint's policy scored again on fresh seeds (`scripts/evaluate_policy.py`; episodes in "
              "brackets), where that was done. 'gradient steps': SAC updates (ML-IRL, oracle, transfer) or the "
              "baseline's gradient steps, per run.", "",
-             "| task | dataset | method | demos | seeds | gradient steps | final return | % of demonstrator (last) | "
-             "% (last 3) | % (best) | % (final policy, re-scored) | D4RL-normalised | reward Pearson |",
-             "|" + "---|" * 13]
+             "| task | dataset | method | demos | seeds | gradient steps | **L10 % of demonstrator** (seeds) | "
+             "within-run std % | final return | % (last) | % (last 3) | % (best) | % (final policy, re-scored) | "
+             "D4RL-normalised | reward Pearson |",
+             "|" + "---|" * 15]
     if not rows:
-        lines.append("| (no run summaries yet) |" + " |" * 12)
+        lines.append("| (no run summaries yet) |" + " |" * 14)
     for r in rows:
         best, last3, rescored = ("–" if r[k] is None else f"{r[k]:.1f}"
                                  for k in ("best_percent_mean", "last3_percent_mean", "rescored_percent_mean"))
         if r["rescored_episodes"]:
             rescored += f" ({'/'.join(map(str, r['rescored_episodes']))} ep.)"
+        within = "–" if r["l10_within_std_percent"] is None else f"{r['l10_within_std_percent']:.1f}"
         lines.append(f"| {r['task']} | {r['dataset']} | {r['method']} | {r['num_demos']} | {r['num_seeds']} "
                      f"({', '.join(map(str, r['seeds']))}) | {'/'.join(f'{k:,}' for k in r['steps'])} | "
+                     f"{_fmt(r['l10_percent_mean'], r['l10_percent_std'])}"
+                     f"{' (' + ', '.join(map(str, r['l10_seeds'])) + ')' if r['l10_seeds'] else ''} | "
+                     f"{within} | "
                      f"{_fmt(r['final_mean'], r['final_std'])} | "
                      f"{_fmt(r['percent_mean'], r['percent_std'])} | {last3} | {best} | {rescored} | "
                      f"{_fmt(r['d4rl_mean'], r['d4rl_std'])} | {_fmt(r['pearson_mean'], r['pearson_std'], 2)} |")

@@ -70,7 +70,14 @@ def make_qvalue(
     act_dim: int,
     num_cells: Sequence[int] = (256, 256, 256),
     observation_key: str = "observation",
+    layer_norm: bool = False,
 ) -> ValueOperator:
-    """A Q-network ``(observation, action) → state_action_value [*B, 1]`` (ReLU MLP)."""
-    net = MLP(in_features=obs_dim + act_dim, out_features=1, num_cells=list(num_cells), activation_class=nn.ReLU)
+    """A Q-network ``(observation, action) → state_action_value [*B, 1]`` (ReLU MLP).
+
+    ``layer_norm=True`` puts a ``LayerNorm`` after each hidden linear layer (before the ReLU), which bounds the
+    features and so how far Q can extrapolate on out-of-distribution actions (RLPD, Ball et al. 2023; used by
+    offline model-based SAC variants to keep the critic from diverging on model states)."""
+    norm = {"norm_class": nn.LayerNorm, "norm_kwargs": [{"normalized_shape": n} for n in num_cells]} if layer_norm else {}
+    net = MLP(in_features=obs_dim + act_dim, out_features=1, num_cells=list(num_cells), activation_class=nn.ReLU,
+              **norm)
     return ValueOperator(net, in_keys=[observation_key, "action"])

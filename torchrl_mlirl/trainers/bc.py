@@ -52,7 +52,10 @@ class BCConfig:
     """Hidden widths of the actor (the same actor as ML-IRL's SAC)."""
     eval_every: int = 5_000
     """Gradient steps between real-env evaluations (and checkpoints)."""
-    eval_episodes: int = 5
+    eval_last: int = 10
+    """Also evaluate after each of the final this many iterations of ``protocol.OFFLINE_ITERATION`` (1000)
+    gradient steps: the run's score, L10, is their mean (``torchrl_mlirl.protocol``)."""
+    eval_episodes: int = 10
     """Deterministic episodes per evaluation."""
     logger: str = "csv"
     """``csv``, ``tensorboard``, ``wandb`` or ``""``."""

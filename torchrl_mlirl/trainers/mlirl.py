@@ -12,7 +12,8 @@ One iteration:
 3. every ``reward_every`` iterations, ``reward_steps`` steps of ``MLIRLRewardLoss``: the expert side from the demos,
    the agent side from model rollouts of the current policy started at the demos' initial states (or from the
    model buffer);
-4. every ``eval_every`` iterations: deterministic episodes in the real MuJoCo env, the percentage of the
+4. every ``eval_every`` iterations and after each of the final ``eval_last`` (the L10 window of
+   ``torchrl_mlirl.protocol``): deterministic episodes in the real MuJoCo env, the percentage of the
    demonstrator's return, the D4RL-normalised score, and reward-recovery correlations (r_θ vs. the true reward on
    held-out expert transitions and on dataset transitions).
 
@@ -31,6 +32,7 @@ Example (tiny sizes):
 
 from __future__ import annotations
 
+import copy
 import os
 import time
 from pathlib import Path
@@ -57,6 +59,7 @@ from ..metrics import pearson, percent_of, spearman
 from ..modules import GaussianEnsemble, make_qvalue, make_reward_model, make_sac_actor
 from ..objectives import MLIRLRewardLoss
 from ..optim import adam
+from ..protocol import is_eval_iteration
 from ..tasks import get_task
 from .sac import compile_loss, sac_step
 
@@ -106,15 +109,17 @@ class MLIRLTrainer:
 
         # ---------------------------------------------------------------- networks and losses
         self.actor = make_sac_actor(d, a, cfg.num_cells)
-        self.qvalue = make_qvalue(d, a, cfg.num_cells)
+        self.qvalue = make_qvalue(d, a, cfg.num_cells, layer_norm=cfg.critic_layer_norm)
         target_entropy = cfg.target_entropy if cfg.target_entropy is not None else -a / 2
-        self.sac_loss = SACLoss(self.actor, self.qvalue, num_qvalue_nets=2, loss_function="l2",
+        self.sac_loss = SACLoss(self.actor, self.qvalue, num_qvalue_nets=cfg.num_qvalue_nets, loss_function="l2",
                                 alpha_init=cfg.alpha_init, target_entropy=target_entropy, delay_qvalue=True,
                                 action_spec=self.actor.spec)
         self.sac_loss.make_value_estimator(gamma=cfg.gamma)
         # the loss the update calls; compiled or not, the parameters and the checkpointed state are self.sac_loss's
         self._sac_forward = compile_loss(self.sac_loss, cfg.sac_compile)
         self.target_updater = SoftUpdate(self.sac_loss, tau=cfg.tau)
+        # the policy that is evaluated and gives the reward phase's agent side: the actor, or its moving average
+        self.policy = self.actor if cfg.actor_ema is None else copy.deepcopy(self.actor).requires_grad_(False)
         self.sac_optim = adam(self.sac_loss.parameters(), lr=cfg.lr)
         self.reward = make_reward_model(d, a, cfg.reward_hidden, output_clamp=cfg.reward_clamp,
                                         output_activation=cfg.reward_output)
@@ -217,8 +222,13 @@ class MLIRLTrainer:
         return batch if num_batches else batch[0]
 
     def sac_update(self, batch: TensorDict) -> TensorDict:
-        """One SAC step (actor, critics and α in one backward) and the target update."""
-        return sac_step(self._sac_forward, self.sac_optim, self.target_updater, batch)
+        """One SAC step (actor, critics and α in one backward), the target update and, with ``actor_ema``, the
+        moving average of the actor."""
+        out = sac_step(self._sac_forward, self.sac_optim, self.target_updater, batch)
+        if self.policy is not self.actor:
+            with torch.no_grad():
+                torch._foreach_lerp_(list(self.policy.parameters()), list(self.actor.parameters()), self.cfg.actor_ema)
+        return out
 
     @torch.no_grad()
     def agent_batch(self) -> TensorDict:
@@ -235,7 +245,7 @@ class MLIRLTrainer:
         live = torch.ones(env.batch_size, dtype=torch.bool)
         with set_exploration_type(ExplorationType.RANDOM):
             for _ in range(cfg.reward_horizon):  # stops early once every rollout has ended
-                td = self.actor(td)
+                td = self.policy(td)
                 obs.append(td["observation"])
                 act.append(td["action"])
                 alive.append(live.clone())  # valid up to and including the step that ends a rollout
@@ -289,7 +299,7 @@ class MLIRLTrainer:
 
     def evaluate(self) -> dict:
         env = make_real_env(self.task.name, seed=self.cfg.seed + 7_000_000 + self.state["iteration"])
-        res = evaluate_policy(env, self.actor, self.cfg.eval_episodes, deterministic=True)
+        res = evaluate_policy(env, self.policy, self.cfg.eval_episodes, deterministic=True)
         env.close()
         ev = {"iteration": self.state["iteration"], "sac_updates": self.state["sac_updates"],
               "reward_steps": self.state["reward_steps"], **res.as_dict(),
@@ -330,7 +340,7 @@ class MLIRLTrainer:
             while st["iteration"] < total:
                 logs = self.run_iteration()
                 last = st["iteration"] >= total
-                if st["iteration"] % cfg.eval_every == 0 or last:
+                if is_eval_iteration(st["iteration"], total, cfg.eval_every, cfg.eval_last):
                     ev = self.evaluate()
                     st["history"].append(ev)
                     logs.update({f"eval_{k}": v for k, v in ev.items() if isinstance(v, (int, float))})
@@ -356,7 +366,9 @@ class MLIRLTrainer:
         st = self.state
         return run_summary(
             self.task.name, self.cfg.dataset, METHOD_NAMES[self.cfg.reward_source], self.cfg.seed, self.demos,
-            st["history"], uses_true_reward=self.oracle,
+            st["history"], window=self.cfg.eval_last, unit=self.cfg.sac_updates_per_iter,
+            budget={"iterations": self.cfg.num_iters, "sac_updates": self.cfg.num_iters * self.cfg.sac_updates_per_iter},
+            uses_true_reward=self.oracle,
             reward_pearson=final.get("reward_pearson_expert", final.get("reward_pearson_dataset")),
             reward_pearson_dataset=final.get("reward_pearson_dataset"),
             reward_spearman_expert=final.get("reward_spearman_expert"),
@@ -373,6 +385,7 @@ class MLIRLTrainer:
         storage = self.model_buffer.storage
         atomic_save({
             "sac_loss": self.sac_loss.state_dict(), "sac_optim": self.sac_optim.state_dict(),
+            **({} if self.policy is self.actor else {"actor_ema": self.policy.state_dict()}),
             "reward": self.reward.state_dict(), "reward_optim": self.reward_optim.state_dict(),
             "model_buffer": storage[:n].to_dict() if n else {}, "model_buffer_len": n,
             "model_buffer_writer": self.model_buffer._writer.state_dict(),
@@ -384,6 +397,8 @@ class MLIRLTrainer:
         ck = safe_load(path)
         check_resume_config(ck.get("config"), self.cfg.to_dict(), path)
         self.sac_loss.load_state_dict(ck["sac_loss"])
+        if self.policy is not self.actor:
+            self.policy.load_state_dict(ck["actor_ema"])
         self.sac_optim.load_state_dict(ck["sac_optim"])
         self.reward.load_state_dict(ck["reward"])
         self.reward_optim.load_state_dict(ck["reward_optim"])

@@ -2,7 +2,8 @@
 
 A subclass builds ``self.loss`` (a TorchRL ``LossModule`` holding the actor ``self.actor``) and ``self.optim`` and
 implements ``update() -> TensorDict`` (one gradient step). This base runs ``num_steps`` of them with a tqdm bar,
-evaluates the deterministic actor in the real env every ``eval_every`` steps (the same evaluation as ML-IRL's),
+evaluates the deterministic actor in the real env every ``eval_every`` steps and after each of the final
+``eval_last`` iterations of 1000 steps (the same evaluation and L10 score as ML-IRL's, ``torchrl_mlirl.protocol``),
 logs through TorchRL's loggers, checkpoints atomically (``weights_only``-safe), resumes, and writes
 ``summary.json`` with the fields every run shares.
 """
@@ -32,12 +33,13 @@ from ..envs import make_real_env
 from ..evaluation import evaluate_policy, run_summary
 from ..loggers import make_logger
 from ..metrics import percent_of
+from ..protocol import OFFLINE_ITERATION, is_eval_iteration
 from ..tasks import get_task
 
 
 class OfflinePolicyTrainer:
     """Base of the offline baselines; ``config`` needs ``task``, ``dataset``, ``seed``, ``num_steps``,
-    ``eval_every``, ``eval_episodes`` and ``logger``; ``method`` names the run in its summary."""
+    ``eval_every``, ``eval_last``, ``eval_episodes`` and ``logger``; ``method`` names the run in its summary."""
 
     method: str = ""
     actor: torch.nn.Module
@@ -71,6 +73,14 @@ class OfflinePolicyTrainer:
     def update(self) -> TensorDict:
         raise NotImplementedError
 
+    def _is_eval_step(self, step: int) -> bool:
+        """Every ``eval_every`` steps, at the end of each of the final ``eval_last`` iterations of
+        ``OFFLINE_ITERATION`` steps, and at the last step."""
+        cfg, unit = self.cfg, OFFLINE_ITERATION
+        in_window = step % unit == 0 and is_eval_iteration(step // unit, -(-cfg.num_steps // unit), 10**12,
+                                                           cfg.eval_last)
+        return step % cfg.eval_every == 0 or in_window or step == cfg.num_steps
+
     def evaluate(self) -> dict:
         env = make_real_env(self.task.name, seed=self.cfg.seed + 7_000_000 + self.state["steps"])
         res = evaluate_policy(env, self.actor, self.cfg.eval_episodes, deterministic=True)
@@ -88,7 +98,7 @@ class OfflinePolicyTrainer:
                 out = self.update()
                 st["steps"] += 1
                 bar.update(1)
-                if st["steps"] % cfg.eval_every == 0 or st["steps"] == cfg.num_steps:
+                if self._is_eval_step(st["steps"]):
                     ev = self.evaluate()
                     st["history"].append(ev)
                     if self.logger is not None:
@@ -108,5 +118,6 @@ class OfflinePolicyTrainer:
 
     def summary(self) -> dict:
         return run_summary(self.task.name, self.cfg.dataset, self.method, self.cfg.seed, self.demos,
-                           self.state["history"], sac_updates=0, gradient_steps=self.state["steps"],
+                           self.state["history"], window=self.cfg.eval_last, unit=OFFLINE_ITERATION,
+                           budget={"gradient_steps": self.cfg.num_steps}, sac_updates=0, gradient_steps=self.state["steps"],
                            wall_clock_s=self.state["wall_clock_s"], config=dataclasses.asdict(self.cfg))
