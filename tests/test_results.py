@@ -54,6 +54,7 @@ def test_script_writes_table_and_charts(tmp_path):
             "| 70.0 | 90.0 | 65.0 (20 ep.) |") in md
     assert "| walker2d | medium-expert | bc | 5 | 1 (0) | 3,000 | – | – | 300.0 ± 0.0 | 30.0 ± 0.0 | 20.0 | 40.0 | – |" in md
     assert (tmp_path / "bars_hopper.png").exists() and (tmp_path / "bars_walker2d.png").exists()
+    assert (tmp_path / "curves_hopper-medium-expert-d5.png").exists()  # learning curves, a band over seeds
 
 
 def test_runs_are_compared_at_the_shorter_budget():
@@ -77,3 +78,24 @@ def test_runs_are_compared_at_the_shorter_budget():
     md = results_markdown(aggregate(five + one + bc), "cmd", by_method, by_demos)
     assert "| hopper | medium-expert | mlirl | 50,000 | 5 | 0, 1 | 70.0 | 45.0 |" in md.split("## Fewer demos")[1]
     assert "| hopper | medium-expert | 5 | 40,000 | bc | 0 | 30.0 | 40.0 |" in md.split("## Equal gradient steps")[1]
+
+
+def test_ablation_table_reads_each_rows_seeds(tmp_path):
+    sys.path.insert(0, str(ROOT / "benchmarks" / "stability"))
+    import ablations
+
+    group = {"about": "a test", "cell": ["--tasks", "hopper"], "seeds": [0, 1], "set": ["num_iters=50"],
+             "rows": [{"name": "base", "change": "none", "set": []}, {"name": "h5", "change": "h 5", "set": ["horizon=5"]}]}
+    for seed, l10, within in ((0, 40.0, 100.0), (1, 60.0, 300.0)):
+        folder = tmp_path / "g" / "base"
+        folder.mkdir(parents=True, exist_ok=True)
+        (folder / f"s{seed}.json").write_text(json.dumps({
+            "seed": seed, "l10_return": 10 * l10, "l10_percent_of_demonstrator": l10, "l10_within_std": within,
+            "demonstrator_return": 1000.0, "budget": {"sac_updates": 50_000}, "wall_clock_s": 100.0 + seed}))
+    rows, md = ablations.table({"g": group}, "runs", "experts", results=tmp_path)
+    base, h5 = rows
+    assert base["l10_percent"] == {0: 40.0, 1: 60.0} and base["l10_percent_mean"] == pytest.approx(50.0)
+    assert base["l10_percent_std"] == pytest.approx(10.0) and base["within_run_std_percent"] == pytest.approx(20.0)
+    assert "| base | none | 0, 1 | 50,000 | s0: 40.0, s1: 60.0 | 50.0 ± 10.0 | 20.0 | 100, 101 |" in md
+    assert h5["seeds"] == [] and "| h5 | h 5 | – |" in md  # not run yet
+    assert "--set num_iters=50 horizon=5" in h5["command"]

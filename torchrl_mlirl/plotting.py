@@ -51,3 +51,47 @@ def plot_curve(summary: dict, path: str | Path, title: str | None = None) -> Non
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def plot_seed_bands(groups: dict[str, list[dict]], path: str | Path, title: str, window: int | None = None) -> None:
+    """Learning curves with a band over seeds: per label of ``groups`` (e.g. a method, or an ablation row), the
+    mean ± std over its runs' summaries of the % of the demonstrator at each evaluated step; a run contributes at
+    the steps it evaluated. ``window``: shade the L10 window (the last ``window`` iterations of 1000 steps).
+
+    Example:
+        >>> import tempfile, os
+        >>> run = lambda s: {"curve": [{"sac_updates": k * 1000, "percent_of_demonstrator": k * s} for k in (1, 2)]}
+        >>> p = os.path.join(tempfile.mkdtemp(), "b.png")
+        >>> plot_seed_bands({"mlirl": [run(10), run(20)]}, p, "hopper"); os.path.exists(p)
+        True
+    """
+    import numpy as np
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    last = 0
+    for label, runs in groups.items():
+        at: dict[int, list[float]] = {}
+        for r in runs:
+            for c in r.get("curve") or []:
+                step = c.get("sac_updates") or c.get("gradient_steps") or 0
+                if c.get("percent_of_demonstrator") is not None:
+                    at.setdefault(step, []).append(c["percent_of_demonstrator"])
+        if not at:
+            continue
+        x = sorted(at)
+        m = np.array([np.mean(at[k]) for k in x])
+        s = np.array([np.std(at[k]) for k in x])
+        ax.plot(x, m, marker=".", label=f"{label} ({len(runs)} seed{'' if len(runs) == 1 else 's'})")
+        ax.fill_between(x, m - s, m + s, alpha=0.2)
+        last = max(last, x[-1])
+    if window and last:
+        ax.axvspan(last - (window - 1) * 1000, last, color="0.9", zorder=0, label=f"L{window} window")
+    ax.axhline(100, color="k", ls="--", lw=1, label="demonstrator")
+    ax.set_xlabel("gradient steps (SAC updates for the model-based methods)")
+    ax.set_ylabel("% of demonstrator (real env)")
+    ax.set_title(title, fontsize=10)
+    ax.legend(loc="best", fontsize=7)
+    fig.tight_layout()
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
