@@ -48,6 +48,8 @@ NEXT_OBS, REWARD = ("next", "observation"), ("next", "reward")
 TERMINATED, TRUNCATED, DONE = ("next", "terminated"), ("next", "truncated"), ("next", "done")
 REQUIRED_KEYS = (OBS, ACT, NEXT_OBS, TERMINATED)
 CANONICAL_KEYS = (OBS, ACT, NEXT_OBS, REWARD, TERMINATED, TRUNCATED, DONE, "episode")
+ACTION_TOLERANCE = 1e-4
+"""How far (float round-off) actions may stray outside ``[-1, 1]`` in :func:`validate_transitions`."""
 
 
 def load_transitions(
@@ -101,10 +103,41 @@ def _load_local(path: Path) -> TensorDict:
     if not path.exists():
         raise FileNotFoundError(f"no dataset at {path}")
     data = path / "data" if (path / "data").is_dir() else path
-    try:
-        return TensorDict.load_memmap(data).to_tensordict()
+    check_memmap_sizes(data)
+    try:  # read-only (copy-on-write): a read never writes, grows or shrinks a file
+        return TensorDict.load_memmap(data, mode="r").to_tensordict()
     except Exception as e:
         raise ValueError(f"{path} is not a TensorDict memmap dataset folder: {e}") from e
+
+
+def check_memmap_sizes(folder: Path) -> None:
+    """Check each ``<key>.memmap`` file of a TensorDict memmap ``folder`` (and its sub-folders) against the
+    shape and dtype its ``meta.json`` records (a cut file would otherwise read as zeros); raise ``ValueError``
+    naming the file, the expected and the actual size. A folder without ``meta.json`` is left to
+    ``load_memmap``."""
+    import json
+    import math
+
+    meta_file = Path(folder) / "meta.json"
+    if not meta_file.exists():
+        return
+    for key, meta in json.loads(meta_file.read_text()).items():
+        if not isinstance(meta, dict):
+            continue
+        if (Path(folder) / key / "meta.json").exists():
+            check_memmap_sizes(Path(folder) / key)
+            continue
+        dtype = getattr(torch, str(meta.get("dtype", "")).removeprefix("torch."), None)
+        if not isinstance(dtype, torch.dtype) or "shape" not in meta or meta.get("is_nested"):
+            continue
+        file = Path(folder) / f"{key}.memmap"
+        expected = math.prod(meta["shape"]) * dtype.itemsize
+        actual = file.stat().st_size if file.exists() else None
+        if actual != expected:
+            found = "the file is missing" if actual is None else f"it holds {actual} bytes"
+            raise ValueError(f"{file} should hold {expected} bytes (shape {meta['shape']}, {dtype} in "
+                             f"{meta_file}), but {found}: the dataset is truncated or corrupt; rebuild or "
+                             f"re-copy it")
 
 
 def _load_d4rl(dataset_id: str, root, download: bool, keep_terminal: bool) -> TensorDict:
@@ -231,9 +264,11 @@ def validate_transitions(td: TensorDictBase, task: str | None = None, obs_dim: i
                          act_dim: int | None = None) -> TensorDictBase:
     """Check a canonical transition TensorDict and return it; raise ``ValueError`` naming the problem.
 
-    Checks: required keys, a flat non-empty batch, ``[N, d]`` shapes consistent across keys, sizes matching
-    ``task`` (or ``obs_dim``/``act_dim``), and no NaN/inf in observations, actions or next observations (the
-    error says how many rows and which). A NaN reward is allowed (datasets without rewards).
+    Checks: required keys, a flat non-empty batch, dtypes (float32 observations, actions and next
+    observations, bool ``terminated``/``truncated``/``done``), ``[N, d]`` shapes consistent across keys, sizes
+    matching ``task`` (or ``obs_dim``/``act_dim``), no NaN/inf in observations, actions or next observations
+    (the error says how many rows and which), and actions in ``[-1, 1]`` (the policy's range). A NaN reward is
+    allowed (datasets without rewards).
     """
     keys = set(td.keys(include_nested=True, leaves_only=True))
     missing = [k for k in REQUIRED_KEYS if k not in keys]
@@ -252,6 +287,13 @@ def validate_transitions(td: TensorDictBase, task: str | None = None, obs_dim: i
             raise ValueError(f"{name} must be [N, D], got {tuple(v.shape)}")
         if not v.is_floating_point():
             raise ValueError(f"{name} must be floating point, got {v.dtype}")
+        if v.dtype != torch.float32:
+            raise ValueError(f"{name} is {v.dtype}, but float32 is expected: convert it with .float() "
+                             f"(load_transitions does)")
+    for name in (TERMINATED, TRUNCATED, DONE):
+        if name in keys and td.get(name).dtype != torch.bool:
+            raise ValueError(f"{name} is {td.get(name).dtype}, but bool is expected: convert it with .bool() "
+                             f"(load_transitions does)")
     if o.shape != o2.shape:
         raise ValueError(f"observation {tuple(o.shape)} and next observation {tuple(o2.shape)} differ in shape")
     where = f" for {task}" if task else ""
@@ -264,4 +306,9 @@ def validate_transitions(td: TensorDictBase, task: str | None = None, obs_dim: i
         if bad.any():
             rows = bad.nonzero().squeeze(-1)
             raise ValueError(f"{int(bad.sum())} rows of {name} hold NaN/inf (first rows: {rows[:10].tolist()})")
+    lo, hi = float(a.min()), float(a.max())
+    if lo < -1 - ACTION_TOLERANCE or hi > 1 + ACTION_TOLERANCE:
+        raise ValueError(f"actions lie in [{lo:.4g}, {hi:.4g}], but the policy's actions lie in [-1, 1] "
+                         f"(the envs rescale actions to [-1, 1]): rescale the data's actions from the env's "
+                         f"action bounds to [-1, 1]")
     return td

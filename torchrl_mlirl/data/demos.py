@@ -49,11 +49,17 @@ class ExpertDemos:
                  seeds: torch.Tensor | None = None):
         if data.batch_dims != 2:
             raise ValueError(f"demo data must be [N, T], got {tuple(data.shape)}")
+        if 0 in data.shape:  # [0, T] or [N, 0]
+            raise ValueError(f"demos hold no transitions (data {tuple(data.shape)}): give at least one "
+                             f"non-empty trajectory")
         self.data, self.lengths = data, lengths.long()
         self.returns, self.terminated = returns.float(), terminated.bool()
         self.seeds = seeds.long() if seeds is not None else torch.full_like(self.lengths, -1)
         if not torch.equal(self.data["mask"].sum(-1).long(), self.lengths):
             raise ValueError("demo mask and lengths disagree")
+        empty = (self.lengths < 1).nonzero().squeeze(-1)
+        if empty.numel():
+            raise ValueError(f"demo trajectories {empty.tolist()} have zero length: each needs a step or more")
 
     @property
     def num_trajectories(self) -> int:
@@ -108,6 +114,9 @@ class ExpertDemos:
         """Pad a list of flat episode TensorDicts (TED layout) into demos."""
         if not episodes:
             raise ValueError("no episodes given")
+        empty = [i for i, e in enumerate(episodes) if e.shape[0] == 0]
+        if empty:
+            raise ValueError(f"episodes {empty} have zero length: each needs at least one step")
         T = max(e.shape[0] for e in episodes)
         rows = []
         for e in episodes:
@@ -131,6 +140,8 @@ class ExpertDemos:
 
         ``complete_only`` skips episodes that were cut (neither terminated nor reaching the 1000-step limit).
         """
+        if num_trajectories is not None and num_trajectories < 1:
+            raise ValueError(f"num_trajectories must be at least 1 (or None for all), got {num_trajectories}")
         if "episode" not in td.keys():
             raise ValueError("transitions need an 'episode' key to be split into demos")
         _, counts = torch.unique_consecutive(td["episode"], return_counts=True)
@@ -158,6 +169,8 @@ class ExpertDemos:
         from ..tasks import get_task
         from .build import collect_episode
 
+        if num_trajectories < 1:
+            raise ValueError(f"num_trajectories must be at least 1, got {num_trajectories}")
         spec = get_task(task)
         seeds = [seed * 1000 + i for i in range(num_trajectories)]
         if max(seeds) >= DEMO_SEED_LIMIT:
