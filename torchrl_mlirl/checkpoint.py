@@ -17,8 +17,12 @@ from __future__ import annotations
 
 import json
 import os
+import pickle
 import random
+import re
 import tempfile
+import time
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -52,6 +56,42 @@ def atomic_write_text(text: str, path: str | os.PathLike) -> None:
 
 def atomic_write_json(obj: Any, path: str | os.PathLike) -> None:
     atomic_write_text(json.dumps(obj, indent=2, sort_keys=False) + "\n", path)
+
+
+#: The temporary files of :func:`atomic_save` and :func:`atomic_write_text`: ``<name>.<8 random chars>.tmp``
+#: (``tempfile.mkstemp`` with prefix ``<name>.`` and suffix ``.tmp``).
+_TMP_NAME = re.compile(r"(?P<target>.+)\.[a-z0-9_]{8}\.tmp")
+
+
+def remove_stale_tmp(folder: str | os.PathLike, min_age_s: float = 0.0) -> list[Path]:
+    """Delete the temporaries that interrupted :func:`atomic_save`/:func:`atomic_write_text` calls left in
+    ``folder`` (a ``kill -9`` mid-write leaves ``<name>.<random>.tmp``); returns the paths removed.
+
+    Only files named as those functions name them are touched, and only those not modified for ``min_age_s``
+    seconds: in a folder that other processes write to (a shared world-model cache), a young temporary may be
+    another run's write in progress.
+
+    Example:
+        >>> d = Path(tempfile.mkdtemp())
+        >>> for name in ("ck.pt.a1b2c3d4.tmp", "notes.tmp", "ck.pt"):
+        ...     _ = (d / name).write_text("x")
+        >>> [p.name for p in remove_stale_tmp(d)], sorted(p.name for p in d.iterdir())
+        (['ck.pt.a1b2c3d4.tmp'], ['ck.pt', 'notes.tmp'])
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        return []
+    removed, now = [], time.time()
+    for p in sorted(folder.iterdir()):
+        if not _TMP_NAME.fullmatch(p.name) or p.is_symlink() or not p.is_file():
+            continue
+        try:
+            if now - p.stat().st_mtime >= min_age_s:
+                p.unlink()
+                removed.append(p)
+        except FileNotFoundError:  # its writer renamed or removed it meanwhile
+            pass
+    return removed
 
 
 #: Config fields that do not change a run's result: logging, threads, checkpoint cadence, compilation.
@@ -90,8 +130,50 @@ another workdir (train_mlirl.py: --no-resume)
 
 
 def safe_load(path: str | os.PathLike) -> Any:
-    """``torch.load(path, weights_only=True)`` on CPU."""
-    return torch.load(path, map_location="cpu", weights_only=True)
+    """``torch.load(path, weights_only=True)`` on CPU.
+
+    A damaged file (empty, truncated, corrupted: an interrupted copy, a full disk) raises a ``ValueError``
+    that names it and says what to do. An intact file that holds pickled code is refused by
+    ``weights_only=True`` with torch's own ``pickle.UnpicklingError``, unchanged; a missing file raises
+    ``FileNotFoundError``.
+    """
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except (RuntimeError, EOFError, OSError, pickle.UnpicklingError, ValueError, KeyError, IndexError) as e:
+        if not _is_damaged(path, e):
+            raise
+        size = os.path.getsize(path)
+        reason = str(e).split(". ")[0] or "unexpected end of file"
+        raise ValueError(
+            f"{path} is damaged or truncated ({size} bytes{': empty' if not size else ''}; "
+            f"{type(e).__name__}: {reason}), so it cannot be loaded (an interrupted copy, a full disk?). "
+            "Start the run over (train_mlirl.py --no-resume) or delete the file: a world-model fit state "
+            "(*.fit.pt) or a cached world model is then fitted again"
+        ) from e
+
+
+def _is_damaged(path: str | os.PathLike, err: BaseException) -> bool:
+    """Whether ``torch.load`` failed with ``err`` because the file at ``path`` is broken (not refused, not
+    absent)."""
+    if isinstance(err, (FileNotFoundError, IsADirectoryError, NotADirectoryError, PermissionError)):
+        return False
+    if not os.path.isfile(path):
+        return False
+    if isinstance(err, (EOFError, OSError)):
+        return True
+    if isinstance(err, RuntimeError) and "PytorchStreamReader" in str(err):  # torch's zip reader
+        return True
+    with open(path, "rb") as f:
+        head = f.read(4)
+    if not head:
+        return True
+    if not b"PK\x03\x04".startswith(head):  # not torch's zip format (a legacy file): keep torch's error
+        return False
+    try:  # torch's zip format: pickled code is refused in an intact archive, damage breaks the archive
+        with zipfile.ZipFile(path) as z:
+            return z.testzip() is not None
+    except Exception:  # noqa: BLE001 - whatever stops zipfile from reading the archive, it is broken
+        return True
 
 
 def rng_state() -> dict:

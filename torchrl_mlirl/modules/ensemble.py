@@ -32,7 +32,7 @@ from tensordict import TensorDict
 from torch import nn
 from tqdm.auto import tqdm
 
-from ..checkpoint import atomic_save, safe_load
+from ..checkpoint import atomic_save, remove_stale_tmp, safe_load
 from ..optim import adam
 
 _REF_WEIGHT_DECAY = (2.5e-5, 5e-5, 7.5e-5, 7.5e-5, 1e-4, 1e-4)
@@ -285,6 +285,15 @@ class GaussianEnsemble(nn.Module):
             out["reward"] = chosen[:, d:]
         return out
 
+    @torch.no_grad()
+    def nonfinite_fraction(self, obs: torch.Tensor, action: torch.Tensor) -> float:
+        """Share of the elites' next-state predictions (mean or variance, ``[B, ·]`` inputs) that hold NaN/inf: a
+        diverged or damaged model's rows, which a model env ends at once."""
+        mean, var = self.predict(obs, action)
+        d = self.obs_dim
+        bad = ~(torch.isfinite(mean[..., :d]) & torch.isfinite(var[..., :d])).all(-1)  # [E, B]
+        return float(bad[self.elites].float().mean())
+
     # ----------------------------------------------------------------------------------------- training
     def nll_loss(self, obs: torch.Tensor, action: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
         """Σ_members mean[lv + (y − μ)² e^{−lv}] + 0.01·(Σ max_logvar − Σ min_logvar); inputs ``[E, B, ·]``."""
@@ -326,12 +335,18 @@ class GaussianEnsemble(nn.Module):
         best-weight restore and elite selection. See :class:`FitConfig`.
 
         Raises ``ValueError`` on missing keys, wrong shapes or non-finite data, and ``FloatingPointError`` if the
-        loss becomes non-finite (the best weights so far are restored first).
+        loss becomes non-finite; the model is then left as a fit stopped after the last finished epoch leaves it
+        (each member's best weights, the log-variance bounds and buffers of that epoch, the elites).
+
+        With ``checkpoint_path``, temporaries that interrupted checkpoint writes left in its folder are deleted
+        first (those untouched for a minute: other runs may share the folder).
         """
         cfg = config or FitConfig()
         t_start = time.perf_counter()
         obs, act, y = self._validated(transitions)
         n = obs.shape[0]
+        if cfg.checkpoint_path:
+            remove_stale_tmp(Path(cfg.checkpoint_path).parent, min_age_s=60.0)
         ck = _load_fit_state(cfg.checkpoint_path, n)
         g = torch.Generator().manual_seed(cfg.seed)
         opt = self.make_optimizer(cfg)
@@ -363,6 +378,7 @@ class GaussianEnsemble(nn.Module):
             best_mse, best_state = ck["best_mse"], ck["best_state"]
             epoch, since_update, history, prior_time = ck["epoch"], ck["since_update"], ck["history"], ck["time"]
             g.set_state(ck["generator"])
+        shared = self._shared_state()  # the bounds and buffers of the last finished epoch
         ho, ha, hy = obs[hold_idx], act[hold_idx], y[hold_idx]
         n_train = boot.shape[1]
         bar = tqdm(total=cfg.max_epochs, initial=epoch, desc="ensemble fit", unit="epoch", disable=not cfg.progress)
@@ -377,15 +393,18 @@ class GaussianEnsemble(nn.Module):
                     with torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.bf16):
                         loss = self.nll_loss(obs[idx], act[idx], y[idx])
                     if not torch.isfinite(loss):
-                        self._load_member_state(best_state, torch.ones(E, dtype=torch.bool))
+                        self._restore_best(best_state, best_mse, shared)
+                        refit = f" (then delete {cfg.checkpoint_path} to refit)" if cfg.checkpoint_path else ""
                         raise FloatingPointError(
                             f"ensemble loss became {loss.item()} at epoch {epoch}, batch {i // cfg.batch_size}; "
-                            "the best weights so far were restored. Check the data scale or lower the lr."
+                            "the best weights so far were restored (and the log-variance bounds of the last "
+                            f"finished epoch). Check the data scale or lower the lr{refit}."
                         )
                     opt.zero_grad(set_to_none=True)
                     loss.backward()
                     opt.step()
                     losses.append(loss.detach())
+                shared = self._shared_state()
                 mse = self.holdout_mse(ho, ha, hy)
                 improved = (best_mse - mse) / best_mse.clamp_min(1e-12) > cfg.improvement
                 if improved.any():
@@ -409,8 +428,7 @@ class GaussianEnsemble(nn.Module):
                     )
         finally:
             bar.close()
-        self._load_member_state(best_state, torch.ones(E, dtype=torch.bool))
-        self.elites.copy_(torch.argsort(best_mse)[: self.num_elites])
+        self._restore_best(best_state, best_mse)
         return FitReport(
             holdout_mse=best_mse.tolist(),
             elites=self.elites.tolist(),
@@ -440,6 +458,23 @@ class GaussianEnsemble(nn.Module):
             raise ValueError(f"{len(rows)} transitions hold NaN/inf values (first rows: {rows[:10].tolist()}); "
                              "clean the dataset first")
         return obs, act, y
+
+    def _shared_state(self) -> dict[str, torch.Tensor]:
+        """Copies of the entries that are not per-member weights: the log-variance bounds and the buffers."""
+        member = {k for k, v in self.named_parameters() if v.dim() == 3}
+        return {k: v.detach().clone() for k, v in self.state_dict().items() if k not in member}
+
+    @torch.no_grad()
+    def _restore_best(self, best_state: dict[str, torch.Tensor], best_mse: torch.Tensor,
+                      shared: dict[str, torch.Tensor] | None = None) -> None:
+        """The end of a fit: each member's best weights (and ``shared``: the bounds and buffers of the last
+        finished epoch), and the elites."""
+        if shared is not None:
+            own = self.state_dict(keep_vars=True)
+            for k, v in shared.items():
+                own[k].copy_(v)
+        self._load_member_state(best_state, torch.ones(self.num_members, dtype=torch.bool))
+        self.elites.copy_(torch.argsort(best_mse)[: self.num_elites])
 
     def _member_state(self) -> dict[str, torch.Tensor]:
         return {k: v.detach().clone() for k, v in self.named_parameters() if v.dim() == 3}

@@ -47,8 +47,8 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives import SACLoss, SoftUpdate
 from tqdm.auto import tqdm
 
-from ..checkpoint import (atomic_save, atomic_write_json, check_resume_config, rng_state, safe_load,
-                          seed_everything, set_rng_state)
+from ..checkpoint import (atomic_save, atomic_write_json, check_resume_config, remove_stale_tmp, rng_state,
+                          safe_load, seed_everything, set_rng_state)
 from ..config import MLIRLConfig
 from ..data.datasets import validate_transitions
 from ..data.demos import ExpertDemos
@@ -184,6 +184,7 @@ class MLIRLTrainer:
                       "wall_clock_s": 0.0}
         self.logger = make_logger(cfg.logger, str(self.workdir), "mlirl")
         self.ckpt_path = self.workdir / "checkpoint.pt"
+        remove_stale_tmp(self.workdir)  # what the atomic writes of a killed run left (checkpoint.pt.<random>.tmp)
         if resume and self.ckpt_path.exists():
             self.load_checkpoint(self.ckpt_path)
             print(f"resuming from {self.ckpt_path}: iteration {self.state['iteration']}, "
@@ -316,6 +317,20 @@ class MLIRLTrainer:
         data = self.collect()
         logs = {"model_done_rate": float(data["next", "done"].float().mean()),
                 "model_penalty": float(data["next", "penalty"].mean())}
+        # a broken world model (NaN/inf weights, a diverged fit) ends every rollout at once; the model env hides its
+        # NaN states, so SAC would train silently on one-step episodes: stop here instead. (The share that ended
+        # counts from 200 rollouts on: a tiny test model ends ~80% of 64 at once.)
+        first = data[:, 0]  # the first step of each rollout, from dataset start states
+        nonfinite = self.world_model.nonfinite_fraction(first["observation"][:1024], first["action"][:1024])
+        ended = float(first["next", "terminated"].float().mean())
+        if nonfinite > 0.5 or (ended >= 0.99 and first.shape[0] >= 200):
+            raise RuntimeError(
+                f"the world model's rollouts are broken at iteration {st['iteration']}: {nonfinite:.0%} of its "
+                f"next-observation predictions are NaN/inf and {ended:.0%} of the rollouts ended at their first "
+                "step. Check the world model (its file or fit: NaN/inf weights, a diverged fit, a holdout MSE far "
+                f"above the target variance), that it was fitted on this dataset, and the {self.task.name} "
+                "termination function"
+            )
         done = 0
         while done < cfg.sac_updates_per_iter:  # r_θ is fixed during the policy phase: draw minibatches in chunks
             chunk = self.sample_batch(min(self.SAMPLE_CHUNK, cfg.sac_updates_per_iter - done))
