@@ -56,7 +56,8 @@ def plot_curve(summary: dict, path: str | Path, title: str | None = None) -> Non
 def plot_seed_bands(groups: dict[str, list[dict]], path: str | Path, title: str, window: int | None = None) -> None:
     """Learning curves with a band over seeds: per label of ``groups`` (e.g. a method, or an ablation row), the
     mean ± std over its runs' summaries of the % of the demonstrator at each evaluated step; a run contributes at
-    the steps it evaluated. ``window``: shade the L10 window (the last ``window`` iterations of 1000 steps).
+    the steps it evaluated. ``window``: shade the L10 window (the last ``window`` iterations of 1000 steps), where
+    every label's runs end at the same step (the same budget).
 
     Example:
         >>> import tempfile, os
@@ -68,7 +69,7 @@ def plot_seed_bands(groups: dict[str, list[dict]], path: str | Path, title: str,
     import numpy as np
 
     fig, ax = plt.subplots(figsize=(6.4, 4.0))
-    last = 0
+    ends = set()
     for label, runs in groups.items():
         at: dict[int, list[float]] = {}
         for r in runs:
@@ -83,8 +84,9 @@ def plot_seed_bands(groups: dict[str, list[dict]], path: str | Path, title: str,
         s = np.array([np.std(at[k]) for k in x])
         ax.plot(x, m, marker=".", label=f"{label} ({len(runs)} seed{'' if len(runs) == 1 else 's'})")
         ax.fill_between(x, m - s, m + s, alpha=0.2)
-        last = max(last, x[-1])
-    if window and last:
+        ends.add(x[-1])
+    if window and len(ends) == 1:
+        (last,) = ends
         ax.axvspan(last - (window - 1) * 1000, last, color="0.9", zorder=0, label=f"L{window} window")
     ax.axhline(100, color="k", ls="--", lw=1, label="demonstrator")
     ax.set_xlabel("gradient steps (SAC updates for the model-based methods)")
