@@ -30,3 +30,18 @@ def experts_dir():
 def seeded():
     torch.manual_seed(0)
     np.random.seed(0)
+
+
+@pytest.fixture(scope="module")
+def parts(hopper_random):
+    """A tiny trainer's inputs: 3000 random Hopper transitions, 3 demos from the rest and a 3-member world model
+    fitted on the transitions for 3 epochs."""
+    from torchrl_mlirl.data.demos import ExpertDemos
+    from torchrl_mlirl.modules import FitConfig, GaussianEnsemble
+
+    torch.manual_seed(0)
+    data = hopper_random[:3000]
+    wm = GaussianEnsemble(11, 3, num_members=3, num_elites=2, hidden=(32, 32))
+    wm.fit(data, FitConfig(max_epochs=3, progress=False))
+    demos = ExpertDemos.from_transitions(hopper_random[3000:], num_trajectories=3)
+    return data, demos, wm

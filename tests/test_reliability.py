@@ -10,19 +10,17 @@ import time
 
 import pytest
 import torch
+from test_trainer import TINY as TRAINER_TINY
+from test_trainer import params
 
 import torchrl_mlirl.trainers.mlirl as mlirl_module
 from torchrl_mlirl.checkpoint import atomic_save, remove_stale_tmp, safe_load
 from torchrl_mlirl.config import load_config
-from torchrl_mlirl.data.demos import ExpertDemos
 from torchrl_mlirl.modules import FitConfig, GaussianEnsemble
 from torchrl_mlirl.trainers import MLIRLTrainer
 
 # tests/test_trainer.py's tiny run, on one thread (8 tiny SAC updates take seconds when threads fight over cores)
-TINY = {"num_members": 3, "num_elites": 2, "horizon": 4, "rollout_batch": 64, "model_retain_iters": 2,
-        "sac_updates_per_iter": 8, "batch_size": 64, "num_iters": 4, "eval_every": 2, "eval_last": 1,
-        "eval_episodes": 1, "checkpoint_every": 2, "reward_horizon": 30, "reward_rollouts_per_demo": 2,
-        "num_cells": (32, 32), "reward_hidden": (32, 32), "logger": "csv", "num_threads": 1}
+TINY = {**TRAINER_TINY, "num_threads": 1}
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -33,25 +31,11 @@ def one_thread():
     torch.set_num_threads(before)
 
 
-@pytest.fixture(scope="module")
-def parts(hopper_random, one_thread):
-    torch.manual_seed(0)
-    data = hopper_random[:3000]
-    wm = GaussianEnsemble(11, 3, num_members=3, num_elites=2, hidden=(32, 32))
-    wm.fit(data, FitConfig(max_epochs=3, progress=False))
-    demos = ExpertDemos.from_transitions(hopper_random[3000:], num_trajectories=3)
-    return data, demos, wm
-
-
 def make(parts, workdir, resume=True, world_model=None, **over):
     d, demos, wm = parts
     cfg = load_config("hopper", "medium-expert", overrides={**TINY, **over})
     return MLIRLTrainer(cfg, d, demos, wm if world_model is None else world_model, workdir, eval_expert=d[:500],
                         resume=resume)
-
-
-def params(trainer):
-    return [p.detach().clone() for p in (*trainer.sac_loss.parameters(), *trainer.reward.parameters())]
 
 
 def stale_tmp(folder, target):

@@ -4,23 +4,12 @@ import pytest
 import torch
 
 from torchrl_mlirl.config import load_config
-from torchrl_mlirl.data.demos import ExpertDemos
 from torchrl_mlirl.modules import FitConfig, GaussianEnsemble
 from torchrl_mlirl.trainers import MLIRLTrainer
 
 TINY = dict(num_members=3, num_elites=2, horizon=4, rollout_batch=64, model_retain_iters=2, sac_updates_per_iter=8,
             batch_size=64, num_iters=4, eval_every=2, eval_last=1, eval_episodes=1, checkpoint_every=2, reward_horizon=30,
             reward_rollouts_per_demo=2, num_cells=(32, 32), reward_hidden=(32, 32), logger="csv")
-
-
-@pytest.fixture(scope="module")
-def parts(hopper_random):
-    torch.manual_seed(0)
-    data = hopper_random[:3000]
-    wm = GaussianEnsemble(11, 3, num_members=3, num_elites=2, hidden=(32, 32))
-    wm.fit(data, FitConfig(max_epochs=3, progress=False))
-    demos = ExpertDemos.from_transitions(hopper_random[3000:], num_trajectories=3)
-    return data, demos, wm
 
 
 def make(parts, workdir, resume=True, data=None, **over):
