@@ -97,14 +97,25 @@ def get_world_model(transitions, cfg, path: Path, fit_path: Path):
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--task", default=None, help="hopper | halfcheetah | walker2d (none: the quick start)")
+    task = p.add_mutually_exclusive_group()
+    task.add_argument("--task", default=None,
+                      help="hopper | halfcheetah | walker2d | inverted_pendulum, or any name or id get_task "
+                           "knows (none: the quick start)")
+    task.add_argument("--env-id", default=None,
+                      help="a Gymnasium id (e.g. Ant-v5) for a task without an entry: its spec is derived "
+                           "from the env, and its name (ant_v5) names the config, dataset and result files")
     p.add_argument("--dataset-type", default="medium-expert", help="medium | medium-replay | medium-expert")
     p.add_argument("--dataset", default=None, help="local dataset dir, d4rl:<id> or minari:<id> "
                                                    "(default: <cache>/<task>/<dataset-type>)")
     p.add_argument("--dataset-root", default=None, help="torchrl cache root for d4rl:/minari: datasets")
-    p.add_argument("--demos", default=None, help="a saved ExpertDemos .pt file (default: roll out --experts)")
+    p.add_argument("--demos", default=None,
+                   help="a saved ExpertDemos .pt file, or a dataset split at its episode ends: a local "
+                        "dataset dir, a D4RL .hdf5 file, d4rl:<id> or minari:<id> (with --dataset-root) "
+                        "(default: roll out --experts)")
     p.add_argument("--experts", default=None, help="folder with <task>_*.npz expert actors")
-    p.add_argument("--num-demos", type=int, default=5)
+    p.add_argument("--num-demos", type=int, default=5,
+                   help="demos to learn from: the first N complete episodes (ending terminated or truncated, "
+                        "of any length)")
     p.add_argument("--heldout-demos", type=int, default=2, help="extra expert episodes for the reward metric")
     p.add_argument("--method", default="mlirl", choices=["mlirl", "oracle", "bc", "iqlearn", "valuedice", "transfer"],
                    help="oracle: the same model-based SAC on the TRUE reward (an upper reference, not IRL); "
@@ -148,6 +159,13 @@ def main(argv=None) -> int:
     if a.threads:
         torch.set_num_threads(a.threads)
     overrides = parse_overrides(a.set)
+    if a.task is not None or a.env_id is not None:  # the task's name, as get_task and every file name take it
+        from torchrl_mlirl.tasks import get_task
+
+        try:
+            a.task = get_task(a.env_id or a.task).name
+        except ValueError as e:
+            raise SystemExit(f"--{'env-id' if a.env_id else 'task'}: {e}") from None
 
     if a.task is None:
         from torchrl_mlirl.quickstart import run_quickstart
@@ -225,23 +243,35 @@ def transfer_overrides(reward_from: str | None) -> dict:
 
 
 def load_demos(a):
-    """The first ``--num-demos`` trajectories, and the held-out rest as transitions for the reward metric."""
+    """The first ``--num-demos`` complete trajectories of ``--demos`` (or of ``--experts`` rollouts), and up to
+    ``--heldout-demos`` more as held-out transitions for the reward metric (``None`` when none are left, or
+    when they carry no rewards)."""
     from torchrl_mlirl.data import ExpertDemos
 
     if a.num_demos < 1:
         raise SystemExit(f"--num-demos must be at least 1, got {a.num_demos}")
     if a.heldout_demos < 0:
         raise SystemExit(f"--heldout-demos must be at least 0, got {a.heldout_demos}")
+    wanted = a.num_demos + a.heldout_demos
     if a.demos:
-        demos_all = ExpertDemos.load(a.demos)
+        try:
+            demos_all = ExpertDemos.from_source(a.demos, a.task, wanted, min_trajectories=a.num_demos,
+                                                root=getattr(a, "dataset_root", None))
+        except (ValueError, FileNotFoundError) as e:
+            raise SystemExit(f"--demos: {e}") from None
     elif a.experts:
-        demos_all = ExpertDemos.from_expert(a.experts, a.task, a.num_demos + a.heldout_demos, seed=a.seed)
+        demos_all = ExpertDemos.from_expert(a.experts, a.task, wanted, seed=a.seed)
     else:
-        raise SystemExit("give --experts (expert actors to roll out) or --demos (a saved ExpertDemos file)")
-    if demos_all.num_trajectories < a.num_demos:
-        raise SystemExit(f"{a.demos} holds {demos_all.num_trajectories} trajectories, {a.num_demos} asked")
+        raise SystemExit("give --experts (expert actors to roll out) or --demos (saved demos or a dataset)")
     demos, rest = demos_all.split(a.num_demos)
-    return demos, None if rest is None else rest.transitions()
+    held = None if rest is None else rest.transitions()
+    if not demos.has_returns:
+        print(f"note: the demos of {a.demos} carry no rewards (NaN): training works, but the demonstrator's "
+              f"return is NaN and percent_of_demonstrator is undefined", flush=True)
+    if held is not None and not bool(held["next", "reward"].isfinite().all()):
+        print("note: the held-out demos carry no rewards (NaN): the expert reward metric is off", flush=True)
+        held = None
+    return demos, held
 
 
 def git_commit() -> str | None:

@@ -159,13 +159,29 @@ class MLIRLConfig:
         return dataclasses.asdict(self)
 
 
+GENERIC_CONFIG = CONFIG_DIR / "generic.json"
+"""The config of a (task, dataset) pair without a cell file, e.g. a task derived from a Gymnasium id."""
+
+
 def config_path(task: str, dataset: str) -> Path:
-    return CONFIG_DIR / f"{task}-{dataset}.json"
+    """The cell's file ``configs/<task>-<dataset>.json``, or ``configs/generic.json`` where there is none."""
+    cell = CONFIG_DIR / f"{task}-{dataset}.json"
+    return cell if cell.exists() else GENERIC_CONFIG
 
 
 def load_config(task: str, dataset: str, overrides: dict[str, Any] | None = None,
                 path: str | Path | None = None) -> MLIRLConfig:
-    """Defaults, then the cell's config file (if any, or ``path``), then ``overrides``; unknown keys raise."""
+    """Defaults, then the cell's config file (or ``path``), then ``overrides``; unknown keys raise.
+
+    A (task, dataset) pair without a cell file (any task derived from a Gymnasium id, or a dataset type
+    without tuned settings) reads ``configs/generic.json``: it pins the settings the cell files tune to the
+    ``MLIRLConfig`` defaults (7 ensemble members, rollout horizon 5, the ``max_aleatoric`` penalty with
+    λ = 1); every other field keeps its default. Nothing is printed; ``path`` (``--config``) replaces either
+    file.
+
+    >>> load_config("ant_v5", "medium") == MLIRLConfig(task="ant_v5", dataset="medium")
+    True
+    """
     values: dict[str, Any] = {"task": task, "dataset": dataset}
     file = Path(path) if path is not None else config_path(task, dataset)
     if file.exists():

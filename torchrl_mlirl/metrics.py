@@ -10,6 +10,8 @@ Example:
 
 from __future__ import annotations
 
+import math
+
 import torch
 
 
@@ -40,5 +42,14 @@ def spearman(x: torch.Tensor, y: torch.Tensor) -> float:
     return pearson(_ranks(x), _ranks(y))
 
 
-def percent_of(value: float, reference: float) -> float | None:
-    return None if not reference else 100.0 * value / reference
+def percent_of(value: float, reference: float | None) -> float | None:
+    """``100 · value / reference``; ``None`` when the reference is missing, zero or not finite (e.g. the return of
+    reward-free demos, NaN).
+
+    Example:
+        >>> percent_of(50.0, 200.0), percent_of(50.0, float("nan")), percent_of(50.0, 0.0)
+        (25.0, None, None)
+    """
+    if reference is None or not math.isfinite(reference) or reference == 0:
+        return None
+    return 100.0 * value / reference

@@ -4,6 +4,11 @@ The reference code assumes every expert trajectory has 1000 steps and indexes th
 walker experts fall, so here each trajectory keeps its own length. Stored padded as a TensorDict ``[N, T_max]``
 with a boolean ``mask``; true returns are kept for scoring only (never for training).
 
+Demos come from an expert rolled out in the env (:meth:`ExpertDemos.from_expert`), a saved file
+(:meth:`ExpertDemos.load`) or any dataset :func:`~torchrl_mlirl.data.datasets.load_transitions` reads,
+split at its episode boundaries (:meth:`ExpertDemos.from_source`, :meth:`ExpertDemos.from_transitions`). A
+reward-free source trains as well; its demonstrator return is NaN (``has_returns`` is false): it cannot score.
+
 Example:
     >>> import torch
     >>> from torchrl_mlirl.data.demos import ExpertDemos
@@ -28,6 +33,7 @@ import torch
 from tensordict import TensorDict
 
 from ..checkpoint import atomic_save, safe_load
+from .datasets import episode_ids
 
 DEMO_SEED_LIMIT = 1_000_000
 """Demonstration episodes use env seeds below this; dataset episodes (``data.build``) use seeds above it."""
@@ -40,7 +46,7 @@ class ExpertDemos:
         data: TensorDict ``[N, T_max]`` with ``observation``, ``action``, ``mask`` and
             ``("next", "observation")``, ``("next", "reward")`` (true reward: scoring only).
         lengths: ``[N]`` steps of each trajectory.
-        returns: ``[N]`` true undiscounted return of each trajectory (scoring only).
+        returns: ``[N]`` true undiscounted return of each trajectory (scoring only; NaN without rewards).
         terminated: ``[N]`` whether the trajectory ended by termination (a fall) rather than the time limit.
         seeds: env seed of each trajectory (``-1`` when unknown).
     """
@@ -66,9 +72,15 @@ class ExpertDemos:
         return self.data.shape[0]
 
     @property
+    def has_returns(self) -> bool:
+        """Whether every demo has a true return (no NaN reward): only then can the demos score a run."""
+        return bool(torch.isfinite(self.returns).all())
+
+    @property
     def mean_return(self) -> float:
-        """The demonstrator's return (mean over the demos), the reference of ``percent_of_demonstrator``."""
-        return float(self.returns.mean())
+        """The demonstrator's return (mean over the demos), the reference of ``percent_of_demonstrator``;
+        NaN (never a partial mean) when a demo has no return (a reward-free source, see ``has_returns``)."""
+        return float(self.returns.mean()) if self.has_returns else float("nan")
 
     def trajectories(self) -> TensorDict:
         """``[N, T_max]`` observation/action/mask, for the trajectory estimator of ``MLIRLRewardLoss``."""
@@ -134,30 +146,72 @@ class ExpertDemos:
         return cls(data, lengths, returns, term, torch.tensor(seeds) if seeds is not None else None)
 
     @classmethod
-    def from_transitions(cls, td: TensorDict, num_trajectories: int | None = None,
-                         complete_only: bool = True) -> ExpertDemos:
-        """Take trajectories from a dataset split by its ``episode`` ids (in order of appearance).
+    def from_transitions(cls, td: TensorDict, num_trajectories: int | None = None, complete_only: bool = True,
+                         *, min_trajectories: int | None = None, source: str = "the dataset") -> ExpertDemos:
+        """Take the first ``num_trajectories`` episodes (all when ``None``) of a dataset, in order.
 
-        ``complete_only`` skips episodes that were cut (neither terminated nor reaching the 1000-step limit).
+        Episodes (see :func:`episode_spans`) may have any length; ``complete_only`` skips incomplete ones.
+        Raises ``ValueError`` naming ``source`` and its complete/incomplete counts when fewer than
+        ``min_trajectories`` (default ``num_trajectories``, at least 1) are there.
         """
         if num_trajectories is not None and num_trajectories < 1:
             raise ValueError(f"num_trajectories must be at least 1 (or None for all), got {num_trajectories}")
-        if "episode" not in td.keys():
-            raise ValueError("transitions need an 'episode' key to be split into demos")
-        _, counts = torch.unique_consecutive(td["episode"], return_counts=True)
-        episodes, start = [], 0
-        for c in counts.tolist():
-            e = td[start : start + c]
-            start += c
-            done_by_itself = bool(e["next", "terminated"][-1]) or bool(e["next", "truncated"][-1]) and c >= 1000
-            if complete_only and not done_by_itself:
-                continue
-            episodes.append(e)
-            if num_trajectories is not None and len(episodes) == num_trajectories:
-                break
-        if num_trajectories is not None and len(episodes) < num_trajectories:
-            raise ValueError(f"dataset holds only {len(episodes)} usable episodes, {num_trajectories} asked")
-        return cls.from_episodes(episodes)
+        need = num_trajectories if min_trajectories is None else min_trajectories
+        need = 1 if need is None else need
+        if need < 1 or (num_trajectories is not None and need > num_trajectories):
+            raise ValueError(f"min_trajectories must lie in [1, num_trajectories], got {min_trajectories}")
+        starts, lengths, complete = episode_spans(td)
+        rows = (complete if complete_only else torch.ones_like(complete)).nonzero().squeeze(-1).tolist()
+        if len(rows) < need:
+            n_full = int(complete.sum())
+            kind = "complete " if complete_only else ""
+            raise ValueError(
+                f"{source} holds {len(rows)} {kind}episodes ({len(complete) - n_full} incomplete, cut by the "
+                f"end of the data), {need} asked"
+                + ("" if n_full else ": an episode is complete when it ends terminated or truncated"))
+        rows = rows[:num_trajectories]
+        return cls.from_episodes([td[int(starts[i]) : int(starts[i] + lengths[i])] for i in rows])
+
+    @classmethod
+    def from_source(cls, source: str | os.PathLike, task: str | None = None,
+                    num_trajectories: int | None = None, *, min_trajectories: int | None = None,
+                    root: str | os.PathLike | None = None, download: bool = True) -> ExpertDemos:
+        """Demos from a saved demos file (:meth:`save`) or anything
+        :func:`~torchrl_mlirl.data.datasets.load_transitions` reads (a local dataset folder, a raw D4RL
+        ``.hdf5`` file, ``d4rl:<id>``, ``minari:<id>``; ``root`` and ``download`` are its options), split by
+        :meth:`from_transitions`. ``task`` checks the observation and action sizes; errors name ``source``.
+
+        The D4RL loaders drop done steps whose next state is unknown (``d4rl:`` its time-outs, as its terminal
+        steps are kept here with the zero next observation torchrl gives them; a ``.hdf5`` file without
+        ``next_observations`` every done step): such an episode ends one step early, where the stream jumps,
+        and counts as truncated there (:func:`end_at_gaps`).
+        """
+        from .datasets import load_transitions, validate_transitions
+
+        name = str(source)
+        hdf5, d4rl = name.endswith((".hdf5", ".h5")), name.startswith("d4rl:")
+        saved = os.path.isfile(name) and not hdf5
+        try:
+            if saved:
+                demos = cls.load(name)
+                validate_transitions(demos.transitions(), task=task)
+            else:
+                td = load_transitions(name, task=task, root=root, download=download,
+                                      **({"keep_terminal": True} if d4rl else {}))
+        except ValueError as e:
+            raise ValueError(f"{name}: {e}") from e
+        if saved:
+            return demos.take(num_trajectories, min_trajectories, name)
+        if d4rl or (hdf5 and not _has_next_observations(name)):
+            td = end_at_gaps(td)
+        return cls.from_transitions(td, num_trajectories, min_trajectories=min_trajectories, source=name)
+
+    def take(self, num: int | None, at_least: int | None = None, source: str = "the demos") -> ExpertDemos:
+        """The first ``num`` trajectories (all when ``None``, fewer when only ``at_least`` are there)."""
+        need = (num or 1) if at_least is None else at_least
+        if self.num_trajectories < need:
+            raise ValueError(f"{source} holds {self.num_trajectories} trajectories, {need} asked")
+        return self if num is None or num >= self.num_trajectories else self.subset(num)
 
     @classmethod
     def from_policy(cls, task: str, act: Callable[[np.ndarray], np.ndarray], num_trajectories: int,
@@ -203,3 +257,50 @@ class ExpertDemos:
         return {"num_trajectories": self.num_trajectories, "lengths": self.lengths.tolist(),
                 "returns": self.returns.tolist(), "mean_return": self.mean_return,
                 "terminated": int(self.terminated.sum()), "seeds": self.seeds.tolist()}
+
+
+# ------------------------------------------------------------------------------------------------- episodes
+def episode_spans(td: TensorDict) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``(start, length, complete)`` of each episode of a dataset, in order of appearance.
+
+    Episodes are split at changes of the ``episode`` key (without one, after each done = terminated |
+    truncated step). An episode is complete when its last step is terminated or truncated (a time-limit end is
+    a whole demo of the task's horizon, whatever its length). The dataset's last episode is incomplete with
+    neither flag, and also when truncated but shorter than the longest episode: ``data.build`` flags the
+    episode it cuts at the dataset's size truncated, while a time limit ends one at the horizon, which no
+    episode exceeds.
+    """
+    keys = td.keys(include_nested=True)
+    n = td.shape[0]
+    term = td.get(("next", "terminated")).reshape(n).bool()
+    trunc = td.get(("next", "truncated")).reshape(n).bool() if ("next", "truncated") in keys else term & False
+    ids = td.get("episode").reshape(n) if "episode" in keys else episode_ids(term | trunc)
+    _, lengths = torch.unique_consecutive(ids, return_counts=True)
+    ends = lengths.cumsum(0) - 1
+    complete = term[ends] | trunc[ends]
+    if lengths.numel() and not term[ends[-1]] and lengths[-1] < lengths.max():
+        complete[-1] = False
+    return ends - lengths + 1, lengths, complete
+
+
+def end_at_gaps(td: TensorDict) -> TensorDict:
+    """End an episode wherever the stream jumps (a step's next observation is not the next row's
+    observation) after a step with neither flag: a loader dropped the done step there, so that step is marked
+    truncated, and the ``episode`` ids are renumbered from the flags."""
+    obs, nxt = td.get("observation"), td.get(("next", "observation"))
+    term = td.get(("next", "terminated")).reshape(-1)
+    trunc = td.get(("next", "truncated")).reshape(-1).clone()
+    gap = ~torch.isclose(nxt[:-1], obs[1:], rtol=1e-5, atol=1e-6).all(-1)
+    trunc[:-1] |= gap & ~term[:-1]
+    td = td.clone()
+    td.set(("next", "truncated"), trunc.reshape(-1, 1))
+    td.set(("next", "done"), (term | trunc).reshape(-1, 1))
+    td.set("episode", episode_ids(term | trunc))
+    return td
+
+
+def _has_next_observations(path: str) -> bool:
+    import h5py
+
+    with h5py.File(path, "r") as f:
+        return "next_observations" in f

@@ -2,7 +2,9 @@
 
 Each function maps ``next_observation [*B, D]`` to ``terminated [*B, 1]`` (bool). The thresholds are the v5
 defaults (``healthy_z_range``, ``healthy_angle_range``, ``healthy_state_range``), which are also the
-reference code's (method.md §2.8). Non-finite states always count as terminated.
+reference code's (method.md §2.8). Non-finite states always count as terminated. ``register_termination``
+adds a named function for another task; ``"learned"`` (the default of a task derived from its env) has none
+yet.
 
 Example:
     >>> import torch
@@ -59,9 +61,44 @@ TERMINATION_FNS: dict[str, TerminationFn] = {
 }
 
 
+LEARNED = "learned"
+"""The termination name of a task derived from its env (``torchrl_mlirl.tasks.derive_task``): no hand-written
+function; a learned termination predictor is not available yet."""
+
+
+def register_termination(name: str, fn: TerminationFn, overwrite: bool = False) -> TerminationFn:
+    """Add a named termination function (``next_observation [*B, D]`` → ``terminated [*B, 1]`` bool) and
+    return it; replacing an existing name needs ``overwrite=True``. A task uses it by that name
+    (``TaskSpec.termination``).
+
+    >>> import torch
+    >>> fn = register_termination("far", lambda obs: obs.abs().amax(-1, keepdim=True) > 10)
+    >>> get_termination_fn("far")(torch.tensor([[1.0, 2.0], [0.0, 11.0]])).squeeze(-1).tolist()
+    [False, True]
+    >>> _ = TERMINATION_FNS.pop("far")
+    """
+    if not callable(fn):
+        raise TypeError(f"register_termination expects a callable, got {type(fn).__name__}")
+    if name == LEARNED:
+        raise ValueError(f"{LEARNED!r} is reserved for the learned termination predictor; pick another name")
+    if name in TERMINATION_FNS and not overwrite:
+        raise ValueError(f"termination function {name!r} is already registered; pass overwrite=True to "
+                         f"replace it")
+    TERMINATION_FNS[name] = fn
+    return fn
+
+
 def get_termination_fn(name: str) -> TerminationFn:
-    """Look up a termination function by task name (``hopper``, ``walker2d``, ``halfcheetah``, ``never``)."""
+    """Look up a termination function by name (``hopper``, ``walker2d``, ``halfcheetah``, ``never``, or one
+    added with ``register_termination``); ``"learned"`` raises ``NotImplementedError`` for now."""
+    if name == LEARNED:
+        raise NotImplementedError(
+            "termination 'learned' (the default of a task derived from its Gymnasium env): a learned "
+            "termination predictor is not available yet; pass termination='never' (only non-finite states "
+            "terminate) or a hand-written function added with register_termination(name, fn), e.g. "
+            "register_task(dataclasses.replace(get_task(env_id), termination='never'))")
     try:
         return TERMINATION_FNS[name]
     except KeyError:
-        raise ValueError(f"unknown termination function {name!r}; known: {sorted(TERMINATION_FNS)}") from None
+        raise ValueError(f"unknown termination function {name!r}; known: {sorted(TERMINATION_FNS)} (add one "
+                         f"with register_termination)") from None
