@@ -186,6 +186,13 @@ def main(argv=None) -> int:
     from torchrl_mlirl.trainers import BCTrainer, MLIRLTrainer, OfflineILTrainer
 
     cfg = run_config(a, overrides)
+    if a.method not in ("bc", "iqlearn", "valuedice"):  # an unknown termination fails before any data is read
+        from torchrl_mlirl.modules.termination import predictor_path, resolve_termination, termination_name
+
+        try:
+            termination_name(cfg.termination, cfg.task)
+        except ValueError as e:
+            raise SystemExit(f"--set termination: {e}") from None
     seed_everything(cfg.seed)  # before the world model's ensemble (and anything else) is built
     demos, eval_expert = load_demos(a)
     print(f"demos: {demos.num_trajectories} trajectories, lengths {demos.lengths.tolist()}, "
@@ -205,9 +212,17 @@ def main(argv=None) -> int:
             check_resume_config(safe_load(ckpt).get("config"), cfg.to_dict(), ckpt)
         source, transitions = load_dataset(a, cfg.task)
         cache_root = Path(source).parent if Path(source).exists() else default_cache_dir()  # next to local data
-        wm = get_world_model(transitions, cfg, world_model_path(source, cfg, cache_root),
-                             fit_state_path(source, cfg, cache_root))
-        trainer = MLIRLTrainer(cfg, transitions, demos, wm, workdir, eval_expert=eval_expert)
+        wm_path = world_model_path(source, cfg, cache_root)
+        # "learned": fitted (or read from its cache file next to the world model) before the world model's fit
+        term_path = predictor_path(wm_path.parent, f"{cfg.task}-{cfg.dataset}", source, model_seed(cfg))
+        try:
+            termination_fn = resolve_termination(cfg.termination, cfg.task, transitions, path=term_path,
+                                                 seed=model_seed(cfg))
+        except ValueError as e:
+            raise SystemExit(f"termination: {e}") from None
+        wm = get_world_model(transitions, cfg, wm_path, fit_state_path(source, cfg, cache_root))
+        trainer = MLIRLTrainer(cfg, transitions, demos, wm, workdir, eval_expert=eval_expert,
+                               termination_fn=termination_fn)
         summary = trainer.train()
         trainer.close()
     finish(summary, workdir, name, a.results_dir)

@@ -103,9 +103,9 @@ def test_register_termination(registries):
         register_termination("x", 3)
 
 
-def test_learned_termination_is_not_available_yet():
+def test_learned_termination_names_no_function():
     name = get_task("InvertedDoublePendulum-v5").termination
-    with pytest.raises(NotImplementedError, match="not available yet.*'never'.*register_termination"):
+    with pytest.raises(NotImplementedError, match="fitted on a dataset.*'never'.*register_termination"):
         get_termination_fn(name)
 
 

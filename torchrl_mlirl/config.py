@@ -52,6 +52,12 @@ class MLIRLConfig:
     model_bf16: bool = False
     """Fit the world model under bf16 autocast (``FitConfig.bf16``): 1.43× faster epochs on this project's AMX
     CPUs with the same holdout MSE (``benchmarks/bf16_fit.md``); off by default to keep the reference numerics."""
+    termination: str | None = None
+    """Termination of the model rollouts: ``None``: the task's own (``TaskSpec.termination``); ``"learned"``: a
+    ``TerminationPredictor`` fitted on the dataset's terminal flags (``train_mlirl.py`` fits it before the world
+    model and caches it next to it; ``"never"`` when the dataset has no terminal transition); ``"none"`` or
+    ``"never"``: none (only non-finite states end); or a function's name (``register_termination``). See
+    ``torchrl_mlirl.modules.resolve_termination``."""
     # ------------------------------------------------------------------ policy phase (model-based SAC)
     horizon: int = 5
     """Model rollout length h."""

@@ -3,8 +3,10 @@
 Each function maps ``next_observation [*B, D]`` to ``terminated [*B, 1]`` (bool). The thresholds are the v5
 defaults (``healthy_z_range``, ``healthy_angle_range``, ``healthy_state_range``), which are also the
 reference code's (method.md §2.8). Non-finite states always count as terminated. ``register_termination``
-adds a named function for another task; ``"learned"`` (the default of a task derived from its env) has none
-yet.
+adds a named function for another task; ``"learned"`` (the default of a task derived from its env) names no
+function: it is a ``TerminationPredictor`` fitted on a dataset's terminal flags
+(``torchrl_mlirl.modules.termination``; ``resolve_termination`` turns ``MLIRLConfig.termination`` into a
+function).
 
 Example:
     >>> import torch
@@ -63,7 +65,7 @@ TERMINATION_FNS: dict[str, TerminationFn] = {
 
 LEARNED = "learned"
 """The termination name of a task derived from its env (``torchrl_mlirl.tasks.derive_task``): no hand-written
-function; a learned termination predictor is not available yet."""
+function; a ``TerminationPredictor`` fitted on the dataset (``torchrl_mlirl.modules.resolve_termination``)."""
 
 
 def register_termination(name: str, fn: TerminationFn, overwrite: bool = False) -> TerminationFn:
@@ -90,12 +92,16 @@ def register_termination(name: str, fn: TerminationFn, overwrite: bool = False) 
 
 def get_termination_fn(name: str) -> TerminationFn:
     """Look up a termination function by name (``hopper``, ``walker2d``, ``halfcheetah``, ``never``, or one
-    added with ``register_termination``); ``"learned"`` raises ``NotImplementedError`` for now."""
+    added with ``register_termination``); ``"learned"`` raises ``NotImplementedError``: a predictor has to be
+    fitted on a dataset first (``torchrl_mlirl.modules.resolve_termination``)."""
     if name == LEARNED:
         raise NotImplementedError(
-            "termination 'learned' (the default of a task derived from its Gymnasium env): a learned "
-            "termination predictor is not available yet; pass termination='never' (only non-finite states "
-            "terminate) or a hand-written function added with register_termination(name, fn), e.g. "
+            "termination 'learned' (the default of a task derived from its Gymnasium env) names no function: "
+            "a learned predictor has to be fitted on a dataset's terminal flags first "
+            "(torchrl_mlirl.modules.resolve_termination('learned', task, transitions), or "
+            "MLIRLConfig.termination='learned' or the task's default in scripts/train_mlirl.py, which fits "
+            "one); or pass termination='never' (only non-finite states terminate) or a hand-written function "
+            "added with register_termination(name, fn), e.g. "
             "register_task(dataclasses.replace(get_task(env_id), termination='never'))")
     try:
         return TERMINATION_FNS[name]

@@ -1,8 +1,16 @@
-"""Networks: the dynamics ensemble, the learned reward and the SAC actor/critics."""
+"""Networks: the dynamics ensemble, the learned reward, the termination predictor and the SAC actor/critics."""
 
 from .actor_critic import make_qvalue, make_sac_actor
 from .ensemble import BatchedLinear, FitConfig, FitReport, GaussianEnsemble
 from .reward import RewardMLP, make_reward_model
+from .termination import (
+    TerminationFitConfig,
+    TerminationPredictor,
+    TerminationReport,
+    predictor_path,
+    resolve_termination,
+)
 
-__all__ = ["BatchedLinear", "FitConfig", "FitReport", "GaussianEnsemble", "RewardMLP", "make_qvalue",
-           "make_reward_model", "make_sac_actor"]
+__all__ = ["BatchedLinear", "FitConfig", "FitReport", "GaussianEnsemble", "RewardMLP", "TerminationFitConfig",
+           "TerminationPredictor", "TerminationReport", "make_qvalue", "make_reward_model", "make_sac_actor",
+           "predictor_path", "resolve_termination"]

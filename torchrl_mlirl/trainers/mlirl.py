@@ -35,6 +35,7 @@ from __future__ import annotations
 import copy
 import os
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -56,7 +57,7 @@ from ..envs import EnsembleModelEnv, LearnedReward, UncertaintyPenalty, make_rea
 from ..evaluation import evaluate_policy, run_summary
 from ..loggers import make_logger
 from ..metrics import pearson, percent_of, spearman
-from ..modules import GaussianEnsemble, make_qvalue, make_reward_model, make_sac_actor
+from ..modules import GaussianEnsemble, make_qvalue, make_reward_model, make_sac_actor, resolve_termination
 from ..objectives import MLIRLRewardLoss
 from ..optim import adam
 from ..protocol import is_eval_iteration
@@ -80,6 +81,9 @@ class MLIRLTrainer:
         workdir: folder for ``checkpoint.pt``, logs, ``summary.json`` and the curve plot.
         eval_expert: held-out expert transitions with true rewards, for the reward-recovery metric (optional).
         resume: continue from ``workdir/checkpoint.pt`` if it exists.
+        termination_fn: the model rollouts' termination (``next_obs [*B, d] → bool [*B, 1]``), e.g. a fitted
+            ``TerminationPredictor``; ``None``: ``resolve_termination(config.termination, task)`` (the task's
+            own function by default; ``"learned"`` then raises: it needs a fitted predictor).
     """
 
     KEYS = ("observation", "action", ("next", "observation"), ("next", "terminated"), ("next", "done"))
@@ -88,7 +92,7 @@ class MLIRLTrainer:
 
     def __init__(self, config: MLIRLConfig, transitions: TensorDict, demos: ExpertDemos,
                  world_model: GaussianEnsemble, workdir: str | os.PathLike, eval_expert: TensorDict | None = None,
-                 resume: bool = True):
+                 resume: bool = True, termination_fn: Callable[[torch.Tensor], torch.Tensor] | None = None):
         self.cfg = cfg = config
         self.task = get_task(cfg.task)
         self.workdir = Path(workdir)
@@ -165,13 +169,15 @@ class MLIRLTrainer:
         self.eval_expert = eval_expert.select("observation", "action", ("next", "reward")) if eval_expert is not None else None
 
         # ---------------------------------------------------------------- model envs and collector
+        termination = (termination_fn if termination_fn is not None
+                       else resolve_termination(cfg.termination, self.task))
         self.model_env = TransformedEnv(
-            EnsembleModelEnv(world_model, transitions["observation"], [cfg.rollout_batch], self.task.termination,
+            EnsembleModelEnv(world_model, transitions["observation"], [cfg.rollout_batch], termination,
                              uncertainty_kinds=(cfg.penalty,), seed=cfg.seed, use_model_reward=self.oracle),
             Compose(*self._reward_transforms(), StepCounter(max_steps=cfg.horizon)),
         )
         starts = demos.initial_states().repeat_interleave(cfg.reward_rollouts_per_demo, 0)
-        self.reward_env = EnsembleModelEnv(world_model, starts, [starts.shape[0]], self.task.termination,
+        self.reward_env = EnsembleModelEnv(world_model, starts, [starts.shape[0]], termination,
                                            uncertainty_kinds=(), seed=cfg.seed + 1)
         self._reward_starts = starts
         self.collector = Collector(self.model_env, self.actor, frames_per_batch=cfg.rollout_batch * cfg.horizon,
