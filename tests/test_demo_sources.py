@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 import torch
 from tensordict import TensorDict
+from test_data import write_d4rl_hdf5 as write_hdf5
 
 from torchrl_mlirl.data import ExpertDemos
 from torchrl_mlirl.data.build import write_dataset
@@ -33,19 +34,6 @@ def episodes_td(specs, obs_dim=11, rewards=True, seed=0) -> TensorDict:
         parts.append(TensorDict({"observation": s[:-1], "action": torch.rand(n, 3, generator=g) * 2 - 1,
                                  "episode": torch.full((n,), k), "next": nxt}, batch_size=[n]))
     return torch.cat(parts)
-
-
-def write_hdf5(path, td, with_next=True):
-    import h5py
-
-    with h5py.File(path, "w") as f:
-        f["observations"] = td["observation"].double().numpy()
-        f["actions"] = td["action"].numpy()
-        f["rewards"] = td["next", "reward"].squeeze(-1).double().numpy()
-        f["terminals"] = td["next", "terminated"].squeeze(-1).numpy()
-        f["timeouts"] = td["next", "truncated"].squeeze(-1).numpy()
-        if with_next:
-            f["next_observations"] = td["next", "observation"].double().numpy()
 
 
 def write_d4rl_cache(root, name, td):
