@@ -113,6 +113,23 @@ def write_d4rl_hdf5(path, td, with_next=True):
             f["next_observations"] = td["next", "observation"].double().numpy()
 
 
+def write_d4rl_cache(root, name, td):
+    """A torchrl D4RL cache folder, made by torchrl's processing of a D4RL-layout file."""
+    from types import SimpleNamespace
+
+    from tensordict import PersistentTensorDict
+    from torchrl.data.datasets import D4RLExperienceReplay
+
+    root.mkdir(parents=True, exist_ok=True)
+    write_d4rl_hdf5(root / "raw.hdf5", td)
+    raw = PersistentTensorDict.from_h5(str(root / "raw.hdf5")).to_tensordict()
+    proc = SimpleNamespace(use_truncated_as_done=True,
+                           _shift_reward_done=lambda d: D4RLExperienceReplay._shift_reward_done(None, d))
+    ted = D4RLExperienceReplay._process_data_from_env(proc, raw)
+    ted["next", "observation"][ted["next", "done"].squeeze()] = 0  # what torchrl's download path does
+    ted.memmap(root / name)
+
+
 def test_local_round_trip(hopper_random, tmp_path):
     from torchrl_mlirl.data.build import write_dataset
 
@@ -140,19 +157,8 @@ def test_d4rl_raw_hdf5(hopper_episodes, tmp_path):
 
 def test_d4rl_through_torchrl_offline(hopper_episodes, tmp_path):
     """The torchrl D4RL path, fed a cache folder made by torchrl's own D4RL processing of a D4RL-layout file."""
-    from types import SimpleNamespace
-
-    from tensordict import PersistentTensorDict
-    from torchrl.data.datasets import D4RLExperienceReplay
-
     td, _ = hopper_episodes
-    write_d4rl_hdf5(tmp_path / "raw.hdf5", td)
-    raw = PersistentTensorDict.from_h5(str(tmp_path / "raw.hdf5")).to_tensordict()
-    proc = SimpleNamespace(use_truncated_as_done=True,
-                           _shift_reward_done=lambda d: D4RLExperienceReplay._shift_reward_done(None, d))
-    ted = D4RLExperienceReplay._process_data_from_env(proc, raw)
-    ted["next", "observation"][ted["next", "done"].squeeze()] = 0  # what torchrl's download path does
-    ted.memmap(tmp_path / "root" / "hopper-tiny-v2")
+    write_d4rl_cache(tmp_path / "root", "hopper-tiny-v2", td)
     back = load_transitions("d4rl:hopper-tiny-v2", root=tmp_path / "root", download=False)
     src = td[:-1]  # torchrl drops the last transition
     keep = ~src["next", "done"].squeeze(-1)

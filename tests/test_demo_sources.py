@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 import torch
 from tensordict import TensorDict
+from test_data import write_d4rl_cache
 from test_data import write_d4rl_hdf5 as write_hdf5
 
 from torchrl_mlirl.data import ExpertDemos
@@ -34,22 +35,6 @@ def episodes_td(specs, obs_dim=11, rewards=True, seed=0) -> TensorDict:
         parts.append(TensorDict({"observation": s[:-1], "action": torch.rand(n, 3, generator=g) * 2 - 1,
                                  "episode": torch.full((n,), k), "next": nxt}, batch_size=[n]))
     return torch.cat(parts)
-
-
-def write_d4rl_cache(root, name, td):
-    """A torchrl D4RL cache folder, made by torchrl's processing of a D4RL-layout file (as in test_data)."""
-    from types import SimpleNamespace
-
-    from tensordict import PersistentTensorDict
-    from torchrl.data.datasets import D4RLExperienceReplay
-
-    write_hdf5(root / "raw.hdf5", td)
-    raw = PersistentTensorDict.from_h5(str(root / "raw.hdf5")).to_tensordict()
-    proc = SimpleNamespace(use_truncated_as_done=True,
-                           _shift_reward_done=lambda d: D4RLExperienceReplay._shift_reward_done(None, d))
-    ted = D4RLExperienceReplay._process_data_from_env(proc, raw)
-    ted["next", "observation"][ted["next", "done"].squeeze()] = 0  # what torchrl's download path does
-    ted.memmap(root / name)
 
 
 def write_minari(tmp_path, monkeypatch, td, dataset_id):

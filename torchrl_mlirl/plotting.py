@@ -19,6 +19,8 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
+from .protocol import steps_of
+
 
 def plot_curve(summary: dict, path: str | Path, title: str | None = None) -> None:
     """Real-env return (mean ± std over evaluation episodes) against SAC updates, with the demonstrator's
@@ -74,7 +76,7 @@ def plot_seed_bands(groups: dict[str, list[dict]], path: str | Path, title: str,
         at: dict[int, list[float]] = {}
         for r in runs:
             for c in r.get("curve") or []:
-                step = c.get("sac_updates") or c.get("gradient_steps") or 0
+                step = steps_of(c)
                 if c.get("percent_of_demonstrator") is not None:
                     at.setdefault(step, []).append(c["percent_of_demonstrator"])
         if not at:

@@ -45,13 +45,15 @@ def final_window_score(history: list[dict], window: int, unit: int) -> dict:
     Returns ``l10_return``, ``l10_percent_of_demonstrator``, ``l10_within_std`` (the std of those evaluations'
     returns: how much the policy swings from one iteration to the next), ``l10_window``, ``l10_steps`` and
     ``l10_episodes`` (the fewest episodes of those evaluations)."""
-    steps = [_steps(h) for h in history]
+    steps = [steps_of(h) for h in history]
     if not steps:
         return {"l10_return": None, "l10_percent_of_demonstrator": None, "l10_within_std": None,
                 "l10_window": window, "l10_steps": [], "l10_episodes": None}
     wanted = [steps[-1] - unit * k for k in range(window - 1, -1, -1)]
-    picked = [h for h in history if _steps(h) in set(wanted)]
-    complete = wanted[0] > 0 and sorted(_steps(h) for h in picked) == wanted
+    in_window = set(wanted)
+    idx = [i for i, s in enumerate(steps) if s in in_window]
+    picked, picked_steps = [history[i] for i in idx], [steps[i] for i in idx]
+    complete = wanted[0] > 0 and sorted(picked_steps) == wanted
     rets = [h["return_mean"] for h in picked]
     pcts = [h.get("percent_of_demonstrator") for h in picked]
     return {
@@ -59,10 +61,12 @@ def final_window_score(history: list[dict], window: int, unit: int) -> dict:
         "l10_percent_of_demonstrator": float(np.mean(pcts)) if complete and None not in pcts else None,
         "l10_within_std": float(np.std(rets)) if complete else None,
         "l10_window": window,
-        "l10_steps": [_steps(h) for h in picked],
+        "l10_steps": picked_steps,
         "l10_episodes": min((h.get("num_episodes", 0) for h in picked), default=None),
     }
 
 
-def _steps(h: dict) -> int:
-    return h.get("sac_updates") or h.get("gradient_steps") or 0
+def steps_of(d: dict) -> int:
+    """Gradient steps of a summary or an evaluation: SAC updates (ML-IRL, oracle, transfer) or the offline
+    baseline's gradient steps."""
+    return d.get("sac_updates") or d.get("gradient_steps") or 0

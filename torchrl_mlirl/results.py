@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .protocol import _steps as protocol_steps
+from .protocol import steps_of
 
 KEY = ("task", "dataset", "method", "num_demos")
 
@@ -73,17 +73,12 @@ def aggregate(summaries: list[dict]) -> list[dict]:
         row["l10_within_std_percent"], _ = _stat([100 * r["l10_within_std"] / r["demonstrator_return"] for r in runs
                                                   if r.get("l10_within_std") is not None])
         row["rescored_episodes"] = sorted({r["rescored_episodes"] for r in runs if "rescored_episodes" in r})
-        row["steps"] = sorted({_steps(r) for r in runs})
+        row["steps"] = sorted({steps_of(r) for r in runs})
         # transfer cells: the ML-IRL run(s) whose frozen r_θ labelled the data (the reward file's folder)
         row["reward_from"] = sorted({Path(r["config"]["reward_path"]).parent.name for r in runs
                                      if r.get("config", {}).get("reward_path")})
         rows.append(row)
     return rows
-
-
-def _steps(d: dict) -> int:
-    """Gradient steps of a summary or curve point: SAC updates (ML-IRL, oracle, transfer) or the baseline's."""
-    return protocol_steps(d)
 
 
 def compare_at_step(summaries: list[dict], by: str) -> list[dict]:
@@ -114,9 +109,9 @@ def compare_at_step(summaries: list[dict], by: str) -> list[dict]:
     for group, by_value in sorted(groups.items()):
         if len(by_value) < 2:
             continue
-        step = min(_steps(r) for runs in by_value.values() for r in runs)
+        step = min(steps_of(r) for runs in by_value.values() for r in runs)
         for value in sorted(by_value, reverse=by == "num_demos"):
-            curves = [[c["percent_of_demonstrator"] for c in r["curve"] if _steps(c) <= step] for r in by_value[value]]
+            curves = [[c["percent_of_demonstrator"] for c in r["curve"] if steps_of(c) <= step] for r in by_value[value]]
             if not all(curves):  # a run with no evaluation by that step: nothing to compare
                 continue
             rows.append({**dict(zip(group_keys, group)), by: value, "steps": step,

@@ -48,8 +48,16 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives import SACLoss, SoftUpdate
 from tqdm.auto import tqdm
 
-from ..checkpoint import (atomic_save, atomic_write_json, check_resume_config, remove_stale_tmp, rng_state,
-                          safe_load, seed_everything, set_rng_state)
+from ..checkpoint import (
+    atomic_save,
+    atomic_write_json,
+    check_resume_config,
+    remove_stale_tmp,
+    rng_state,
+    safe_load,
+    seed_everything,
+    set_rng_state,
+)
 from ..config import MLIRLConfig
 from ..data.datasets import validate_transitions
 from ..data.demos import ExpertDemos
@@ -63,7 +71,6 @@ from ..optim import adam
 from ..protocol import is_eval_iteration
 from ..tasks import get_task
 from .sac import compile_loss, sac_step
-
 
 METHOD_NAMES = {"learned": "mlirl", "true": "oracle", "fixed": "transfer"}
 
@@ -124,6 +131,7 @@ class MLIRLTrainer:
         self.target_updater = SoftUpdate(self.sac_loss, tau=cfg.tau)
         # the policy that is evaluated and gives the reward phase's agent side: the actor, or its moving average
         self.policy = self.actor if cfg.actor_ema is None else copy.deepcopy(self.actor).requires_grad_(False)
+        self._ema_pairs = (list(self.policy.parameters()), list(self.actor.parameters()))
         self.sac_optim = adam(self.sac_loss.parameters(), lr=cfg.lr)
         self.reward = make_reward_model(d, a, cfg.reward_hidden, output_clamp=cfg.reward_clamp,
                                         output_activation=cfg.reward_output)
@@ -234,7 +242,7 @@ class MLIRLTrainer:
         out = sac_step(self._sac_forward, self.sac_optim, self.target_updater, batch)
         if self.policy is not self.actor:
             with torch.no_grad():
-                torch._foreach_lerp_(list(self.policy.parameters()), list(self.actor.parameters()), self.cfg.actor_ema)
+                torch._foreach_lerp_(*self._ema_pairs, self.cfg.actor_ema)
         return out
 
     @torch.no_grad()
