@@ -100,7 +100,7 @@ def test_loss_refuses_bad_batches():
 
 
 # ----------------------------------------------------------------------------------------------- the trainer
-CLARE = dict(reward_objective="clare", clare_batch_size=128, clare_threshold=0.985)  # the tiny model's ū lies in [0.96, 1]
+CLARE = dict(method="clare", clare_batch_size=128, clare_threshold=0.985)  # the tiny model's ū lies in [0.96, 1]
 
 
 def make(parts, workdir, data=None, **over):
@@ -145,10 +145,10 @@ def test_clare_resumes_exactly(parts, tmp_path):
 
 def test_clare_method_settings(parts, tmp_path):
     cfg = run_config("clare", "hopper", "medium-expert", seed=2, overrides={"reward_every": 3})
-    assert (cfg.reward_objective, cfg.reward_lr, cfg.reward_weight_decay, cfg.reward_every) == ("clare", 5e-5, 1e-5, 3)
+    assert (cfg.method, cfg.reward_lr, cfg.reward_weight_decay, cfg.reward_every) == ("clare", 5e-5, 1e-5, 3)
     assert cfg.horizon == load_config("hopper", "medium-expert").horizon  # the cell's policy phase, as ML-IRL's
-    with pytest.raises(ValueError, match="reward_objective must be 'mlirl' or 'clare', got 'gail'"):
-        make(parts, tmp_path, reward_objective="gail")
+    with pytest.raises(ValueError, match="method must be one of .*, got 'gail'"):
+        make(parts, tmp_path, method="gail")
 
 
 def test_cli_method_clare(hopper_random, tmp_path):
@@ -173,14 +173,15 @@ def test_cli_method_clare(hopper_random, tmp_path):
         assert train_mlirl.main([*common[:-len(CLI_TINY) - 2], "--method", method, "--workdir",
                                  str(tmp_path / method), *common[-len(CLI_TINY) - 2:]]) == 0
     s = json.loads((tmp_path / "results" / "hopper-medium-expert-clare-d2-s0.json").read_text())
-    assert s["method"] == "clare" and s["config"]["reward_objective"] == "clare" and s["reward_steps"] == 1
+    assert s["method"] == "clare" and s["config"]["method"] == "clare" and s["reward_steps"] == 1
     assert s["clare"]["pairs"] == 3000 + sum(ExpertDemos.load(tmp_path / "demos.pt").split(2)[0].lengths.tolist())
     assert len(list((data.parent / "world_models").glob("*E3-*[0-9a-f].pt"))) == 1  # one fit for both methods
 
 
 def test_a_checkpoint_from_before_clare_still_resumes(parts, tmp_path):
-    """Checkpoints written before the CLARE fields existed hold no ``reward_objective``/``clare_*``: they resume
-    (the missing fields count as their defaults), while a changed setting is still refused."""
+    """Checkpoints written before the CLARE fields existed hold no ``clare_*`` and name the method and the dataset
+    type by their old fields (``reward_source``, ``dataset``): they resume (the missing fields count as their
+    defaults, the old names are read as the new), while a changed setting is still refused."""
     from torchrl_mlirl.checkpoint import atomic_save, safe_load
 
     d, demos, wm = parts
@@ -189,12 +190,13 @@ def test_a_checkpoint_from_before_clare_still_resumes(parts, tmp_path):
     tr.train()
     tr.close()
     ck = safe_load(tmp_path / "checkpoint.pt")
-    ck["config"] = {k: v for k, v in ck["config"].items() if k != "reward_objective" and not k.startswith("clare_")}
+    old = {k: v for k, v in ck["config"].items() if k not in ("method", "dataset_type") and not k.startswith("clare_")}
+    ck["config"] = {**old, "reward_source": "learned", "dataset": ck["config"]["dataset_type"]}
     ck["reward_env_rng"] = ck.pop("agent_env_rng")  # and the rollout env's RNG under its old name
     atomic_save(ck, tmp_path / "checkpoint.pt")
     longer = load_config("hopper", "medium-expert", overrides={**TINY, "num_iters": 3})
     resumed = MLIRLTrainer(longer, d, demos, wm, tmp_path)
     assert resumed.state["iteration"] == 2
     resumed.close()
-    with pytest.raises(ValueError, match="reward_objective: 'mlirl' there, 'clare' now"):
+    with pytest.raises(ValueError, match="method: 'mlirl' there, 'clare' now"):
         MLIRLTrainer(load_config("hopper", "medium-expert", overrides={**TINY, **CLARE}), d, demos, wm, tmp_path)

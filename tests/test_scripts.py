@@ -126,6 +126,25 @@ def test_throughput_script_writes_json_and_table(tmp_path):
     assert 1.0e9 < throughput.sac_update_flops(17, 6) < 1.4e9
 
 
+def test_device_throughput_script(tmp_path):
+    """``benchmarks/throughput/devices.py`` measures every device it is given that exists and says which it could
+    not (on a CPU-only machine: cuda)."""
+    sys.path.insert(0, str(ROOT / "benchmarks" / "throughput"))
+    import devices
+
+    assert devices.main(["--devices", "cpu", "cuda", "--steps", "1", "--updates", "3", "--rollout-batches", "64",
+                         "--reward-horizon", "20", "--repeats", "1", "--out", str(tmp_path / "dev")]) == 0
+    res = json.loads((tmp_path / "dev.json").read_text())
+    cpu = res["devices"]["cpu"]
+    for k in ("sac_updates_per_s", "fit_samples_per_s", "fit_samples_per_s_bf16", "rollout_transitions_per_s_64",
+              "trainer_updates_per_s"):
+        assert cpu[k] > 0
+    md = (tmp_path / "dev.md").read_text()
+    assert "| sac_updates_per_s |" in md
+    if not torch.cuda.is_available():
+        assert "no CUDA GPU" in res["devices"]["cuda"]["not_measured"] and "not measured" in md
+
+
 def test_halfcheetah_flip_diagnostic(tmp_path):
     sys.path.insert(0, str(ROOT / "benchmarks" / "diagnostics"))
     import halfcheetah_flips

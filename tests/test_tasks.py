@@ -145,8 +145,8 @@ def test_generic_config_for_a_task_without_a_cell_file(capsys):
     assert config_path("hopper", "medium") == CONFIG_DIR / "hopper-medium.json"  # cells keep theirs
     cfg = load_config(name, "medium")
     generic = json.loads(GENERIC_CONFIG.read_text())
-    assert cfg == MLIRLConfig(task=name, dataset="medium", **generic)
-    assert cfg == MLIRLConfig(task=name, dataset="medium")  # documented: the defaults, pinned in the file
+    assert cfg == MLIRLConfig(task=name, dataset_type="medium", **generic)
+    assert cfg == MLIRLConfig(task=name, dataset_type="medium")  # documented: the defaults, pinned in the file
     assert capsys.readouterr() == ("", "")  # nothing noisy
 
 

@@ -111,7 +111,7 @@ def test_oracle_uses_the_true_reward_and_no_reward_phase(parts, tmp_path):
     data, demos, _ = parts
     wm = GaussianEnsemble(11, 3, num_members=3, num_elites=2, hidden=(32, 32), predict_reward=True)
     wm.fit(data, FitConfig(max_epochs=2, progress=False))
-    tr = make((data, demos, wm), tmp_path, reward_source="true", num_iters=2)
+    tr = make((data, demos, wm), tmp_path, method="oracle", num_iters=2)
     s = tr.train()
     tr.close()
     assert s["method"] == "oracle" and s["uses_true_reward"] and s["reward_steps"] == 0
@@ -121,7 +121,7 @@ def test_oracle_uses_the_true_reward_and_no_reward_phase(parts, tmp_path):
     idx = real["index"]
     assert torch.allclose(real["next", "reward"], data["next", "reward"][idx])  # the dataset's true reward
     with pytest.raises(ValueError, match="predict_reward=True"):
-        make(parts, tmp_path / "x", reward_source="true")
+        make(parts, tmp_path / "x", method="oracle")
 
 
 def test_compiled_sac_loss_matches_eager(parts, tmp_path):

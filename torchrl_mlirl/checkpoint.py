@@ -118,8 +118,9 @@ def remove_stale_tmp(folder: str | os.PathLike, min_age_s: float = 0.0) -> list[
     return removed
 
 
-#: Config fields that do not change a run's result: logging, threads, checkpoint cadence, compilation.
-NOT_RESULT_FIELDS = frozenset({"logger", "num_threads", "checkpoint_every", "sac_compile"})
+#: Config fields that do not change a run's result (but for floating-point rounding): logging, threads,
+#: checkpoint cadence, compilation, the device.
+NOT_RESULT_FIELDS = frozenset({"logger", "num_threads", "checkpoint_every", "sac_compile", "device"})
 #: Config fields a resumed run may change: its length and evaluation schedule, and :data:`NOT_RESULT_FIELDS`.
 RESUMABLE_CHANGES = NOT_RESULT_FIELDS | {"num_iters", "num_steps", "eval_every", "eval_last",
                                            "eval_episodes", "model_eval_rollouts"}
@@ -205,9 +206,12 @@ def _is_damaged(path: str | os.PathLike, err: BaseException) -> bool:
 
 
 def rng_state() -> dict:
-    """The torch, numpy and python RNG states as ``weights_only``-safe values."""
+    """The torch (CPU, and CUDA once it is in use), numpy and python RNG states as ``weights_only``-safe
+    values."""
     return {
         "torch": torch.get_rng_state(),
+        **({"cuda": torch.cuda.get_rng_state_all()} if torch.cuda.is_available() and torch.cuda.is_initialized()
+           else {}),
         "numpy": torch.from_numpy(np.frombuffer(_np_state_bytes(), dtype=np.uint8).copy()),
         "python": torch.tensor(random.getstate()[1], dtype=torch.int64),
         "python_version": random.getstate()[0],
@@ -232,7 +236,12 @@ def seed_everything(seed: int) -> None:
 
 
 def set_rng_state(state: dict) -> None:
-    torch.set_rng_state(state["torch"])
+    """Restore :func:`rng_state`'s states (the CUDA ones where this machine has as many GPUs: a run resumed on
+    another device draws from its own generators)."""
+    torch.set_rng_state(state["torch"].cpu())
+    cuda = state.get("cuda")
+    if cuda is not None and torch.cuda.is_available() and len(cuda) == torch.cuda.device_count():
+        torch.cuda.set_rng_state_all([s.cpu() for s in cuda])
     _np_set_state_bytes(state["numpy"].numpy().tobytes())
     random.setstate((state["python_version"], tuple(state["python"].tolist()), state["python_gauss"]))
 

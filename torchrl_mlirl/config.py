@@ -27,8 +27,10 @@ class MLIRLConfig:
     # ------------------------------------------------------------------ identity
     task: str = "hopper"
     """Task name (``hopper``, ``halfcheetah``, ``walker2d``)."""
-    dataset: str = "medium-expert"
-    """Dataset type, used for the cell's config file and result names."""
+    dataset_type: str = "medium-expert"
+    """Dataset type (``medium``, ``medium-replay``, ``medium-expert``; ``--dataset-type``): it picks the cell's
+    config file and names the run's files and result rows (the summary's ``dataset``). Where the data comes
+    from is the run's ``--dataset`` (a folder or an id), not a config field."""
     seed: int = 0
     """Seed of torch, the model env and the evaluation envs."""
     # ------------------------------------------------------------------ world model
@@ -104,14 +106,17 @@ class MLIRLConfig:
     steps stay eager); ``None``: eager. ``"aot_eager"`` (the captured graph run op by op with eager kernels, without
     the TensorDict and module code around them) was 1.08× faster per update on this project's CPUs; ``"inductor"``
     was slower (``THROUGHPUT.md`` §1)."""
-    reward_source: str = "learned"
-    """``"learned"``: ML-IRL (r_θ, learned from the demos). ``"true"``: the oracle baseline, model-based SAC on
-    the TRUE reward (MOPO): the world model's reward head on model transitions, the dataset's reward on real
-    ones, no reward phase. It needs a world model fitted with ``predict_reward=True``. ``"fixed"``: reward
-    transfer (the paper's Fig. 4): the same model-based SAC on a frozen r_θ read from ``reward_path`` (model and
-    dataset transitions both labelled with it), no reward phase."""
+    method: str = "mlirl"
+    """What trains the policy's reward (the names of ``--method``): ``"mlirl"``, ML-IRL (r_θ learned from the
+    demos by ``MLIRLRewardLoss``: the demos against the policy's model rollouts); ``"clare"``, CLARE
+    (``CLARERewardLoss``: the demos and the model-certain pairs of dataset ∪ demos, weighted as CLARE, against
+    the policy's pairs in the model buffer); ``"oracle"``, the same model-based SAC on the TRUE reward (MOPO: the
+    world model's reward head on model transitions, the dataset's reward on real ones, no reward phase; it needs
+    a world model fitted with ``predict_reward=True``); ``"transfer"``, reward transfer (the paper's Fig. 4): the
+    same model-based SAC on a frozen r_θ read from ``reward_path`` (model and dataset transitions both labelled
+    with it), no reward phase. The policy phase is the same for all four."""
     reward_path: str | None = None
-    """For ``reward_source="fixed"``: an ML-IRL run's ``checkpoint.pt`` (its ``reward`` entry) or a saved
+    """For ``method="transfer"``: an ML-IRL run's ``checkpoint.pt`` (its ``reward`` entry) or a saved
     ``state_dict`` of the reward net (its architecture must match ``reward_hidden``/``reward_output``)."""
     # ------------------------------------------------------------------ reward phase
     reward_every: int = 1
@@ -144,10 +149,6 @@ class MLIRLConfig:
     reward_output: str | None = None
     """``None``: a linear output (the reference); ``"softplus"``: a positive reward, i.e. a survival bias in tasks
     whose episodes terminate (see ``RewardMLP``)."""
-    reward_objective: str = "mlirl"
-    """How r_θ is learned (``reward_source="learned"``): ``"mlirl"``, ``MLIRLRewardLoss`` (the demos against the
-    policy's model rollouts); ``"clare"``, ``CLARERewardLoss`` (the demos and the model-certain pairs of dataset ∪
-    demos, weighted as CLARE, against the policy's pairs in the model buffer). The policy phase is the same."""
     clare_threshold: float = 0.5
     """CLARE: a pair of dataset ∪ demos is model-certain when its uncertainty is below this share of the largest
     (the authors' default 0.5; 0.1 for halfcheetah-medium)."""
@@ -181,6 +182,10 @@ class MLIRLConfig:
     """``csv``, ``tensorboard``, ``wandb`` or ``""``."""
     num_threads: int | None = None
     """``torch.set_num_threads`` (``None``: torch's default)."""
+    device: str = "cpu"
+    """Where the run trains (``cpu``, ``cuda``, ``cuda:1``, …; ``torchrl_mlirl.device``): the world model, its fit
+    and rollouts, the model envs, the collector, both replay buffers, SAC and the reward loss. Real-env
+    evaluation runs on the CPU (a copy of the policy). A run may resume on another device than it started on."""
     extra: dict = field(default_factory=dict)
     """Free-form notes stored with the results."""
 
@@ -188,17 +193,45 @@ class MLIRLConfig:
         return dataclasses.asdict(self)
 
 
+RENAMED_FIELDS = {"dataset": "dataset_type", "reward_source": "method", "reward_objective": "method"}
+"""Config fields of earlier versions and the field that replaced each (``dataset`` of ``MLIRLConfig``, ``BCConfig``
+and ``OfflineILConfig``; ``reward_source``/``reward_objective`` of ``MLIRLConfig``)."""
+_LEGACY_METHODS = {"learned": "mlirl", "true": "oracle", "fixed": "transfer"}
+
+
+def upgrade_config(saved: dict | None) -> dict | None:
+    """A config saved by an earlier version (a checkpoint's or a summary's ``config``) under today's field names,
+    so that its runs resume and transfer: ``dataset`` → ``dataset_type``; ``reward_source`` (``learned`` /
+    ``true`` / ``fixed``) with ``reward_objective`` (``mlirl`` / ``clare``) → ``method`` (``mlirl``, ``clare``,
+    ``oracle``, ``transfer``). Today's configs (and ``None``, a checkpoint without one) pass unchanged.
+
+    >>> upgrade_config({"dataset": "medium", "reward_source": "learned", "reward_objective": "clare", "lr": 1e-3})
+    {'lr': 0.001, 'dataset_type': 'medium', 'method': 'clare'}
+    >>> upgrade_config({"dataset": "medium", "reward_source": "true"})["method"]
+    'oracle'
+    """
+    if saved is None:
+        return None
+    out = {k: v for k, v in saved.items() if k not in RENAMED_FIELDS}
+    if "dataset" in saved:
+        out["dataset_type"] = saved["dataset"]
+    if "reward_source" in saved:
+        method = _LEGACY_METHODS[saved["reward_source"]]
+        out["method"] = saved.get("reward_objective", "mlirl") if method == "mlirl" else method
+    return out
+
+
 GENERIC_CONFIG = CONFIG_DIR / "generic.json"
 """The config of a (task, dataset) pair without a cell file, e.g. a task derived from a Gymnasium id."""
 
 
-def config_path(task: str, dataset: str) -> Path:
-    """The cell's file ``configs/<task>-<dataset>.json``, or ``configs/generic.json`` where there is none."""
-    cell = CONFIG_DIR / f"{task}-{dataset}.json"
+def config_path(task: str, dataset_type: str) -> Path:
+    """The cell's file ``configs/<task>-<dataset_type>.json``, or ``configs/generic.json`` where there is none."""
+    cell = CONFIG_DIR / f"{task}-{dataset_type}.json"
     return cell if cell.exists() else GENERIC_CONFIG
 
 
-def load_config(task: str, dataset: str, overrides: dict[str, Any] | None = None,
+def load_config(task: str, dataset_type: str, overrides: dict[str, Any] | None = None,
                 path: str | Path | None = None) -> MLIRLConfig:
     """Defaults, then the cell's config file (or ``path``), then ``overrides``; unknown keys raise.
 
@@ -208,32 +241,38 @@ def load_config(task: str, dataset: str, overrides: dict[str, Any] | None = None
     λ = 1); every other field keeps its default. Nothing is printed; ``path`` (``--config``) replaces either
     file.
 
-    >>> load_config("ant_v5", "medium") == MLIRLConfig(task="ant_v5", dataset="medium")
+    >>> load_config("ant_v5", "medium") == MLIRLConfig(task="ant_v5", dataset_type="medium")
     True
     """
-    values: dict[str, Any] = {"task": task, "dataset": dataset}
-    file = Path(path) if path is not None else config_path(task, dataset)
+    values: dict[str, Any] = {"task": task, "dataset_type": dataset_type}
+    file = Path(path) if path is not None else config_path(task, dataset_type)
     if file.exists():
         values.update(json.loads(file.read_text()))
     elif path is not None:
         raise FileNotFoundError(f"no config file {file}")
     values.update(overrides or {})
     known = {f.name: f for f in fields(MLIRLConfig)}
-    unknown = sorted(set(values) - set(known))
-    if unknown:
-        raise ValueError(f"unknown config keys {unknown}")
+    check_fields(values, known, "config")
     for name, v in values.items():
         if isinstance(v, list):
             values[name] = tuple(v)
     return MLIRLConfig(**values)
 
 
+def check_fields(values: dict[str, Any], known, what: str) -> None:
+    """Raise a ``ValueError`` naming the keys of ``values`` that are not in ``known`` (a renamed one with its
+    new name)."""
+    unknown = sorted(set(values) - set(known))
+    if unknown:
+        renamed = [f"{k} is now {RENAMED_FIELDS[k]}" for k in unknown if k in RENAMED_FIELDS]
+        raise ValueError(f"unknown {what} keys {unknown}" + (f" ({'; '.join(renamed)})" if renamed else ""))
+
+
 # ---------------------------------------------------------------------------------------------- a run's config
 MODEL_BASED_METHODS = ("mlirl", "clare", "oracle", "transfer")
 """Methods that train SAC in the world model (``MLIRLConfig``, ``MLIRLTrainer``)."""
 METHOD_SETTINGS: dict[str, dict[str, Any]] = {
-    "oracle": {"reward_source": "true"},
-    "clare": {"reward_objective": "clare", "reward_lr": 5e-5, "reward_weight_decay": 1e-5, "reward_every": 2},
+    "clare": {"reward_lr": 5e-5, "reward_weight_decay": 1e-5, "reward_every": 2},
 }
 """What a model-based method sets on top of the cell's config (``--set`` goes on top of these). CLARE's reward
 optimiser follows the authors' code: Adam at 5e-5 with weight decay 1e-5, one step per 2,000 SAC updates (theirs:
@@ -262,7 +301,7 @@ def parse_overrides(items: list[str]) -> dict[str, Any]:
     return out
 
 
-def run_config(method: str, task: str, dataset: str, seed: int = 0, overrides: dict[str, Any] | None = None,
+def run_config(method: str, task: str, dataset_type: str, seed: int = 0, overrides: dict[str, Any] | None = None,
                path: str | Path | None = None, reward_from: str | Path | None = None):
     """The config a run of ``method`` on (``task``, ``dataset``) trains under: ``BCConfig`` (bc),
     ``OfflineILConfig`` (iqlearn, valuedice) from their defaults and ``overrides``; ``MLIRLConfig`` (mlirl,
@@ -270,8 +309,9 @@ def run_config(method: str, task: str, dataset: str, seed: int = 0, overrides: d
     :func:`transfer_overrides` of ``reward_from``) under ``overrides``. Unknown fields raise
     ``ValueError``.
 
-    >>> run_config("oracle", "hopper", "medium-expert", seed=1).reward_source
-    'true'
+    >>> cfg = run_config("oracle", "hopper", "medium-expert", seed=1)
+    >>> cfg.method, cfg.dataset_type
+    ('oracle', 'medium-expert')
     """
     overrides = dict(overrides or {})
     if method in MODEL_FREE_METHODS:
@@ -279,15 +319,15 @@ def run_config(method: str, task: str, dataset: str, seed: int = 0, overrides: d
 
         cls, extra = (BCConfig, {}) if method == "bc" else (OfflineILConfig, {"method": method})
         try:
-            return cls(task=task, dataset=dataset, seed=seed, **extra, **overrides)
+            return cls(task=task, dataset_type=dataset_type, seed=seed, **extra, **overrides)
         except TypeError as e:
             raise ValueError(f"{method} takes {cls.__name__} fields: {e}") from None
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; choose from {METHODS}")
-    overrides = {**METHOD_SETTINGS.get(method, {}), **overrides}
+    overrides = {"method": method, **METHOD_SETTINGS.get(method, {}), **overrides}
     if method == "transfer":
         overrides = {**transfer_overrides(reward_from), **overrides}
-    return load_config(task, dataset, overrides={"seed": seed, **overrides}, path=path)
+    return load_config(task, dataset_type, overrides={"seed": seed, **overrides}, path=path)
 
 
 def transfer_overrides(reward_from: str | Path | None) -> dict[str, Any]:
@@ -302,9 +342,9 @@ def transfer_overrides(reward_from: str | Path | None) -> dict[str, Any]:
     file = file / "checkpoint.pt" if file.is_dir() else file
     if not file.exists():
         raise ValueError(f"reward_from: {file} does not exist")
-    src = safe_load(file).get("config", {})
-    if src.get("reward_source", "learned") != "learned":
-        raise ValueError(f"reward_from: {file} is not an ML-IRL run (reward_source={src.get('reward_source')!r})")
+    src = upgrade_config(safe_load(file).get("config")) or {}
+    if src.get("method", "mlirl") not in ("mlirl", "clare"):
+        raise ValueError(f"reward_from: {file} is not a run that learns a reward (method={src.get('method')!r})")
     keys = ("reward_hidden", "reward_clamp", "reward_output")
-    return {"reward_source": "fixed", "reward_path": str(file), **{k: src[k] for k in keys if k in src},
-            "extra": {"reward_from": str(file), "reward_from_dataset": src.get("dataset")}}
+    return {"method": "transfer", "reward_path": str(file), **{k: src[k] for k in keys if k in src},
+            "extra": {"reward_from": str(file), "reward_from_dataset": src.get("dataset_type")}}

@@ -26,6 +26,7 @@ from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from .checkpoint import recorded_commits
+from .config import upgrade_config
 from .protocol import final_window_score, model_selection
 
 
@@ -91,13 +92,15 @@ EVAL_SEED_OFFSET = 7_000_000
 def training_evaluation(task, policy, demonstrator_return: float, seed: int, step: int, episodes: int) -> dict:
     """The evaluation every trainer logs: ``episodes`` deterministic real-env episodes of ``policy`` (env seeded
     ``seed + EVAL_SEED_OFFSET + step``), as ``EvalResult.as_dict`` plus ``percent_of_demonstrator`` and
-    ``d4rl_normalized``. ``task``: a ``TaskSpec``."""
+    ``d4rl_normalized``. ``task``: a ``TaskSpec``. A policy on another device is scored through a CPU copy (the
+    real env's tensors are CPU tensors)."""
+    from .device import cpu_policy
     from .envs import make_real_env
     from .metrics import percent_of
 
     env = make_real_env(task.name, seed=seed + EVAL_SEED_OFFSET + step)
     try:
-        res = evaluate_policy(env, policy, episodes, deterministic=True)
+        res = evaluate_policy(env, cpu_policy(policy), episodes, deterministic=True)
     finally:
         env.close()
     return {**res.as_dict(), "percent_of_demonstrator": percent_of(res.mean, demonstrator_return),
@@ -171,7 +174,7 @@ def load_actor(run: str | os.PathLike, task: str | None = None, which: str = "fi
     config = ck.get("config")
     if config is None and (ckpt.parent / "summary.json").exists():
         config = json.loads((ckpt.parent / "summary.json").read_text()).get("config")
-    config = dict(config or {})
+    config = dict(upgrade_config(config) or {})  # under today's field names
     if task is not None:
         config["task"] = task
     if "task" not in config:

@@ -17,7 +17,7 @@ import torch
 
 def pearson(x: torch.Tensor, y: torch.Tensor) -> float:
     """Pearson correlation of two flat samples (``nan`` if either is constant)."""
-    x, y = x.reshape(-1).double(), y.reshape(-1).double()
+    x, y = x.detach().reshape(-1).double().cpu(), y.detach().reshape(-1).double().cpu()
     x, y = x - x.mean(), y - y.mean()
     denom = x.norm() * y.norm()
     return float((x @ y) / denom) if denom > 0 else float("nan")
@@ -25,7 +25,7 @@ def pearson(x: torch.Tensor, y: torch.Tensor) -> float:
 
 def _ranks(x: torch.Tensor) -> torch.Tensor:
     """Average ranks (ties share the mean rank)."""
-    x = x.reshape(-1)
+    x = x.detach().reshape(-1).cpu()
     order = torch.argsort(x)
     ranks = torch.empty_like(x, dtype=torch.float64)
     ranks[order] = torch.arange(len(x), dtype=torch.float64)

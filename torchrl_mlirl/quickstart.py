@@ -8,7 +8,7 @@ On a fresh machine with nothing but the repository it
    action noise plus uniform-random episodes (the true reward is kept for evaluation only);
 3. records expert demonstrations (and held-out expert episodes for the reward-recovery metric), with seeds
    disjoint from the dataset's;
-4. fits the world model, runs ML-IRL, and scores the learned policy, the demonstrator and a random policy in the
+4. fits the world model (``world_model.get_world_model``, as every run), runs ML-IRL, and scores the learned policy, the demonstrator and a random policy in the
    real MuJoCo env.
 
 Example:
@@ -18,7 +18,6 @@ Example:
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 
@@ -32,10 +31,10 @@ from .data.controllers import find_linear_controller
 from .data.demos import ExpertDemos
 from .envs.real_env import make_real_env
 from .evaluation import evaluate_policy
-from .modules import FitConfig, GaussianEnsemble
 from .plotting import plot_curve
 from .tasks import get_task
 from .trainers import MLIRLTrainer
+from .world_model import get_world_model
 
 TASK = "inverted_pendulum"
 
@@ -63,14 +62,7 @@ def run_quickstart(workdir: str | Path = "runs/quickstart", seed: int = 0, overr
     demos, held_out = demos_all.split(5)
     cfg = load_config(TASK, "quickstart", overrides={"seed": seed, **(overrides or {})})
     print(f"[4/5] world model: {cfg.num_members} members on {data.shape[0]} transitions", flush=True)
-    wm_path = workdir / "world_model.pt"
-    if wm_path.exists():
-        wm = GaussianEnsemble.load(wm_path)
-    else:
-        wm = GaussianEnsemble(spec.obs_dim, spec.act_dim, cfg.num_members, cfg.num_elites, cfg.model_hidden)
-        report = wm.fit(data, FitConfig(max_epochs=cfg.model_max_epochs, patience=cfg.model_patience, seed=seed,
-                                        checkpoint_path=str(workdir / "world_model_fit.pt")))
-        wm.save(wm_path, report=json.dumps({"holdout_mse": report.holdout_mse, "epochs": report.epochs}))
+    wm = get_world_model(data, cfg, workdir / "world_model.pt", workdir / "world_model_fit.pt")
     print(f"[5/5] ML-IRL: {cfg.num_iters} iterations × {cfg.sac_updates_per_iter} SAC updates", flush=True)
     trainer = MLIRLTrainer(cfg, data, demos, wm, workdir / "mlirl", eval_expert=held_out.transitions())
     summary = trainer.train()

@@ -25,7 +25,7 @@ from pathlib import Path
 from tensordict import TensorDict
 
 from .checkpoint import check_resume_config, safe_load
-from .config import MODEL_FREE_METHODS
+from .config import MODEL_FREE_METHODS, upgrade_config
 from .data import ExpertDemos, default_cache_dir, load_transitions
 from .world_model import get_world_model, model_seed, world_model_files
 
@@ -81,9 +81,9 @@ def prepare_world_model(cfg, dataset: str | None = None, root: str | None = None
     A ``"learned"`` termination is fitted (or read from its cache file next to the world model) first."""
     from .modules.termination import predictor_path, resolve_termination
 
-    source, transitions = load_run_dataset(cfg.task, cfg.dataset, dataset, root)
+    source, transitions = load_run_dataset(cfg.task, cfg.dataset_type, dataset, root)
     wm_path, fit_path = world_model_files(source, cfg)
-    term_path = predictor_path(wm_path.parent, f"{cfg.task}-{cfg.dataset}", source, model_seed(cfg))
+    term_path = predictor_path(wm_path.parent, f"{cfg.task}-{cfg.dataset_type}", source, model_seed(cfg))
     termination_fn = resolve_termination(cfg.termination, cfg.task, transitions, path=term_path,
                                          seed=model_seed(cfg))
     return transitions, get_world_model(transitions, cfg, wm_path, fit_path), termination_fn
@@ -100,11 +100,11 @@ def train(method: str, cfg, demos: ExpertDemos, workdir: str | Path, *, eval_exp
     if method == "bc":  # demos only: no dataset, no world model
         return BCTrainer(cfg, demos, workdir).train()
     if method in MODEL_FREE_METHODS:  # demos + the reward-free dataset, no world model
-        return OfflineILTrainer(cfg, load_run_dataset(cfg.task, cfg.dataset, dataset, root)[1], demos,
+        return OfflineILTrainer(cfg, load_run_dataset(cfg.task, cfg.dataset_type, dataset, root)[1], demos,
                                 workdir).train()
     ckpt = workdir / "checkpoint.pt"
     if ckpt.exists():
-        check_resume_config(safe_load(ckpt).get("config"), cfg.to_dict(), ckpt, defaults=type(cfg)().to_dict())
+        check_resume_config(upgrade_config(safe_load(ckpt).get("config")), cfg.to_dict(), ckpt, defaults=type(cfg)().to_dict())
     transitions, wm, termination_fn = prepare_world_model(cfg, dataset, root)
     trainer = MLIRLTrainer(cfg, transitions, demos, wm, workdir, eval_expert=eval_expert,
                            termination_fn=termination_fn)

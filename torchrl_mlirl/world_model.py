@@ -24,6 +24,7 @@ from tensordict import TensorDict
 
 from .checkpoint import file_lock, seed_everything
 from .config import MLIRLConfig
+from .device import resolve_device
 from .modules import FitConfig, GaussianEnsemble
 from .tasks import get_task
 
@@ -49,7 +50,7 @@ def world_model_files(dataset_source: str, cfg: MLIRLConfig, cache_root: str | P
 
 
 def _cache_file(dataset_source: str, cfg: MLIRLConfig, cache_root: Path, stopping: bool, suffix: str) -> Path:
-    reward_head = cfg.reward_source == "true"
+    reward_head = cfg.method == "oracle"
     key = {"dataset": dataset_source, "members": cfg.num_members, "elites": cfg.num_elites,
            **({"reward_head": True} if reward_head else {}),
            "hidden": list(cfg.model_hidden), "holdout": cfg.model_holdout_fraction,
@@ -58,7 +59,7 @@ def _cache_file(dataset_source: str, cfg: MLIRLConfig, cache_root: Path, stoppin
         key.update(epochs=cfg.model_max_epochs, patience=cfg.model_patience)
     digest = hashlib.sha1(json.dumps(key, sort_keys=True).encode()).hexdigest()[:10]
     tag = "-rew" if reward_head else ""
-    return cache_root / "world_models" / f"{cfg.task}-{cfg.dataset}-E{cfg.num_members}{tag}-{digest}{suffix}"
+    return cache_root / "world_models" / f"{cfg.task}-{cfg.dataset_type}-E{cfg.num_members}{tag}-{digest}{suffix}"
 
 
 def get_world_model(transitions: TensorDict, cfg: MLIRLConfig, path: str | Path, fit_path: str | Path | None = None
@@ -66,17 +67,18 @@ def get_world_model(transitions: TensorDict, cfg: MLIRLConfig, path: str | Path,
     """The ensemble saved at ``path``, or a fit of one on ``transitions`` saved there (resuming from ``fit_path``
     if a killed fit left it). Processes started side by side with one ``path`` (seeds sharing ``model_seed``) fit
     it once: the others wait on the file lock, then read the file. The initial weights depend on
-    ``model_seed(cfg)`` alone, not on what ran before; the oracle's ensemble (``reward_source="true"``) also
-    predicts the reward."""
+    ``model_seed(cfg)`` alone, not on what ran before; the oracle's ensemble (``method="oracle"``) also
+    predicts the reward. The fit runs on ``cfg.device`` and the model is returned there (the file is read on any
+    device; the cache key leaves the device out: a GPU fit differs from a CPU one by rounding only)."""
     path = Path(path)
     with file_lock(path.with_suffix(".lock")):
         if path.exists():
             print(f"world model: reusing {path}", flush=True)
-            return GaussianEnsemble.load(path)
+            return GaussianEnsemble.load(path).to(resolve_device(cfg.device))
         spec = get_task(cfg.task)
         seed_everything(model_seed(cfg))
         wm = GaussianEnsemble(spec.obs_dim, spec.act_dim, cfg.num_members, cfg.num_elites, cfg.model_hidden,
-                              predict_reward=cfg.reward_source == "true")
+                              predict_reward=cfg.method == "oracle").to(resolve_device(cfg.device))
         fit = FitConfig(holdout_fraction=cfg.model_holdout_fraction, max_holdout=cfg.model_max_holdout,
                         max_epochs=cfg.model_max_epochs, patience=cfg.model_patience, seed=model_seed(cfg),
                         bf16=cfg.model_bf16, checkpoint_path=None if fit_path is None else str(fit_path))

@@ -365,7 +365,7 @@ def bench_trainer(repeats: int, updates_per_iter: int, rollout_batch: int, workd
     wm, *_ = rollout_parts(obs_dim, act_dim)
     demos = ExpertDemos.from_transitions(synthetic_episodes(obs_dim, act_dim, 5))
     data = synthetic_episodes(obs_dim, act_dim, 100)  # 100k dataset transitions
-    cfg = MLIRLConfig(task="halfcheetah", dataset="benchmark", horizon=5, rollout_batch=rollout_batch,
+    cfg = MLIRLConfig(task="halfcheetah", dataset_type="benchmark", horizon=5, rollout_batch=rollout_batch,
                       sac_updates_per_iter=updates_per_iter, logger="", eval_every=10**9, checkpoint_every=10**9,
                       reward_horizon=reward_horizon)
     tr = MLIRLTrainer(cfg, data, demos, wm, workdir, resume=False)

@@ -60,7 +60,8 @@ def make_sac_actor(
         in_keys=["loc", "scale"],
         spec=spec,
         distribution_class=TanhNormal,
-        distribution_kwargs={"low": spec.space.low, "high": spec.space.high, "tanh_loc": False},
+        # numbers, not tensors: TanhNormal makes them on the device of each call's loc (the actor may move)
+        distribution_kwargs={"low": -1.0, "high": 1.0, "tanh_loc": False},
         return_log_prob=True,
         default_interaction_type=ExplorationType.RANDOM,
     )

@@ -1,7 +1,8 @@
 """Fitting a ``GaussianEnsemble``: the fit's settings, its report and its resumable training loop, apart from the
 network (as mbrl-lib separates its models from their trainer).
 
-``fit_ensemble`` (also ``GaussianEnsemble.fit``) splits off a holdout, gives every member its own bootstrap of the
+``fit_ensemble`` (also ``GaussianEnsemble.fit``) runs on the model's device (``model.to("cuda")`` first for a GPU
+fit; the split, bootstraps and minibatch order are drawn on the CPU, the same on any device), splits off a holdout, gives every member its own bootstrap of the
 rest, minimises the Gaussian NLL with the reference's per-layer weight decay, keeps each member's best weights on
 the holdout, stops when no member improves for ``patience`` epochs and sets the elites. With
 ``FitConfig.checkpoint_path`` the whole state is saved after every epoch and a later fit resumes it exactly.
@@ -31,6 +32,7 @@ from tensordict import TensorDict
 from tqdm.auto import tqdm
 
 from ..checkpoint import atomic_save, remove_stale_tmp, safe_load
+from ..device import module_device
 from ..optim import adam
 from .ensemble import GaussianEnsemble
 
@@ -61,7 +63,7 @@ class FitConfig:
     seed: int = 0
     """Seed of the split, the bootstrap and the minibatch order."""
     bf16: bool = False
-    """Run the training forward/backward under ``torch.autocast("cpu", torch.bfloat16)`` (weights, Adam, the loss
+    """Run the training forward/backward under ``torch.autocast(<the model's device>, torch.bfloat16)`` (weights, Adam, the loss
     and the holdout MSE stay float32). Worth it on CPUs with AMX/AVX512-BF16, where the 7×256 step is ~1.5× faster;
     see ``benchmarks/throughput/THROUGHPUT.md`` for the speed and the fit quality it gives."""
     checkpoint_path: str | None = None
@@ -114,7 +116,8 @@ def fit_ensemble(model: GaussianEnsemble, transitions: TensorDict, config: FitCo
     """
     cfg = config or FitConfig()
     t_start = time.perf_counter()
-    obs, act, y = _fit_tensors(model, transitions)
+    device = module_device(model)  # the fit runs where the model is; the split and minibatch order do not depend on it
+    obs, act, y = (t.to(device) for t in _fit_tensors(model, transitions))
     n = obs.shape[0]
     if cfg.checkpoint_path:
         remove_stale_tmp(Path(cfg.checkpoint_path).parent, min_age_s=60.0)
@@ -133,7 +136,8 @@ def fit_ensemble(model: GaussianEnsemble, transitions: TensorDict, config: FitCo
             boot = train_idx[torch.randint(len(train_idx), (E, len(train_idx)), generator=g)]
         else:
             boot = train_idx.expand(E, -1).clone()
-        model.set_normalizer(torch.cat([obs[train_idx], transitions["next", "observation"][train_idx]]),
+        next_obs = transitions["next", "observation"].float().to(device)
+        model.set_normalizer(torch.cat([obs[train_idx], next_obs[train_idx]]),
                             torch.cat([act[train_idx], act[train_idx]]))
         best_mse = model.holdout_mse(obs[hold_idx], act[hold_idx], y[hold_idx])
         best_state = _member_state(model)
@@ -146,7 +150,7 @@ def fit_ensemble(model: GaussianEnsemble, transitions: TensorDict, config: FitCo
         model.load_state_dict(ck["model"])
         opt.load_state_dict(ck["optimizer"])
         hold_idx, train_idx, boot = ck["hold_idx"], ck["train_idx"], ck["boot"]
-        best_mse, best_state = ck["best_mse"], ck["best_state"]
+        best_mse, best_state = ck["best_mse"].to(device), {k: v.to(device) for k, v in ck["best_state"].items()}
         epoch, since_update, history, prior_time = ck["epoch"], ck["since_update"], ck["history"], ck["time"]
         g.set_state(ck["generator"])
     shared = _shared_state(model)  # the bounds and buffers of the last finished epoch
@@ -157,11 +161,11 @@ def fit_ensemble(model: GaussianEnsemble, transitions: TensorDict, config: FitCo
     try:
         while epoch < cfg.max_epochs and since_update < cfg.patience:
             order = torch.argsort(torch.rand(E, n_train, generator=g), dim=1)
-            shuffled = boot[members, order]
+            shuffled = boot[members, order].to(device)
             losses = []
             for i in range(0, n_train, cfg.batch_size):
                 idx = shuffled[:, i : i + cfg.batch_size]
-                with torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.bf16):
+                with torch.autocast(device.type, dtype=torch.bfloat16, enabled=cfg.bf16):
                     loss = model.nll_loss(obs[idx], act[idx], y[idx])
                 if not torch.isfinite(loss):
                     _restore_best(model, best_state, best_mse, shared)
@@ -244,7 +248,7 @@ def _restore_best(model: GaussianEnsemble, best_state: dict[str, torch.Tensor], 
         own = model.state_dict(keep_vars=True)
         for k, v in shared.items():
             own[k].copy_(v)
-    _load_member_state(model, best_state, torch.ones(model.num_members, dtype=torch.bool))
+    _load_member_state(model, best_state, torch.ones(model.num_members, dtype=torch.bool, device=best_mse.device))
     model.elites.copy_(torch.argsort(best_mse)[: model.num_elites])
 
 def _member_state(model: GaussianEnsemble) -> dict[str, torch.Tensor]:

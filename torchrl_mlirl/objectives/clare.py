@@ -14,7 +14,7 @@ expert pairs the model is unsure of moved, evenly, onto the pairs of ``D`` it is
 ``Z = 1``): conservatism lies in which data the reward may rise on. The form follows the authors' code
 (github.com/shaunyue/clare, ``offlinerl/algo/modelbase/clare.py``).
 
-In ``MLIRLTrainer`` (``reward_objective="clare"``, ``--method clare``) CLARE shares everything with ML-IRL but the
+In ``MLIRLTrainer`` (``method="clare"``, ``--method clare``) CLARE shares everything with ML-IRL but the
 reward step, so that the two methods compare on their reward learning alone. Choices, against the authors' code:
 
 - the policy phase is the project's (SAC on model rollouts of the cell's horizon from dataset states, rewarded

@@ -36,8 +36,8 @@ from .offline import OfflinePolicyTrainer
 class BCConfig:
     task: str = "hopper"
     """Task name."""
-    dataset: str = "demos"
-    """Recorded in the summary (BC uses the demonstrations only)."""
+    dataset_type: str = "demos"
+    """The cell's dataset type, recorded in the summary (BC learns from the demonstrations only)."""
     seed: int = 0
     """Seed of torch and the evaluation envs."""
     num_steps: int = 100_000
@@ -59,6 +59,8 @@ class BCConfig:
     """Deterministic episodes per evaluation."""
     logger: str = "csv"
     """``csv``, ``tensorboard``, ``wandb`` or ``""``."""
+    device: str = "cpu"
+    """Where the networks, their data and the updates live (``cpu``, ``cuda``, …); evaluation runs on the CPU."""
     extra: dict = field(default_factory=dict)
     """Free-form notes stored with the results."""
 
@@ -71,12 +73,12 @@ class BCTrainer(OfflinePolicyTrainer):
     def __init__(self, config: BCConfig, demos: ExpertDemos, workdir: str | os.PathLike, resume: bool = True):
         super().__init__(config, demos, workdir)
         cfg = config
-        self.actor = make_sac_actor(self.task.obs_dim, self.task.act_dim, cfg.num_cells)
-        self.loss = BCLoss(self.actor)  # no loss_function: the NLL of the expert action under the actor
+        self.actor = make_sac_actor(self.task.obs_dim, self.task.act_dim, cfg.num_cells).to(self.device)
+        self.loss = BCLoss(self.actor).to(self.device)  # no loss_function: the NLL of the expert action under the actor
         self.optim = adam(self.loss.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-        pairs = demos.transitions().select("observation", "action")
+        pairs = demos.transitions().select("observation", "action").to(self.device)
         pairs["action"] = pairs["action"].clamp(-1 + 1e-3, 1 - 1e-3)
-        self.buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(pairs.shape[0]))
+        self.buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(pairs.shape[0], device=self.device))
         self.buffer.extend(pairs)
         self.maybe_resume(resume)
 

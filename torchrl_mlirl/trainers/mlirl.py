@@ -11,14 +11,14 @@ One iteration:
    the buffers**: it is kept apart for the evaluation metrics only;
 3. every ``reward_every`` iterations, ``reward_steps`` steps of ``MLIRLRewardLoss``: the expert side from the demos,
    the agent side from model rollouts of the current policy started at the demos' initial states (or from the
-   model buffer). With ``reward_objective="clare"``, ``CLARERewardLoss`` instead (CLARE: the demos and the
+   model buffer). With ``method="clare"``, ``CLARERewardLoss`` instead (CLARE: the demos and the
    model-certain pairs of dataset ∪ demos against model-buffer pairs; the policy phase is unchanged);
 4. every ``eval_every`` iterations and after each of the final ``eval_last`` (the L10 window of
    ``torchrl_mlirl.protocol``): deterministic episodes in the real MuJoCo env, the percentage of the
    demonstrator's return, the D4RL-normalised score, and reward-recovery correlations (r_θ vs. the true reward on
    held-out expert transitions and on dataset transitions).
 
-``reward_source="true"`` is the oracle (MOPO on the true reward, no reward phase) and ``reward_source="fixed"``
+``method="oracle"`` is the oracle (MOPO on the true reward, no reward phase) and ``method="transfer"``
 reward transfer (the same loop on a frozen r_θ loaded from ``reward_path``, no reward phase).
 
 Everything needed to continue (networks, targets, α, reward net, optimisers, model buffer, RNG states, counters,
@@ -59,12 +59,13 @@ from ..checkpoint import (
     seed_everything,
     set_rng_state,
 )
-from ..config import MLIRLConfig
+from ..config import MODEL_BASED_METHODS, MLIRLConfig, upgrade_config
 from ..data.datasets import validate_transitions
 from ..data.demos import ExpertDemos
+from ..device import resolve_device, restore_generator
 from ..envs import EnsembleModelEnv, LearnedReward, UncertaintyPenalty, pair_uncertainty
 from ..evaluation import run_summary, training_evaluation
-from ..loggers import make_logger
+from ..loggers import log_metrics, make_logger
 from ..metrics import pearson, spearman
 from ..modules import GaussianEnsemble, make_qvalue, make_reward_model, make_sac_actor, resolve_termination
 from ..objectives import CLARERewardLoss, MLIRLRewardLoss, clare_weights
@@ -72,8 +73,6 @@ from ..optim import adam
 from ..protocol import is_eval_iteration
 from ..tasks import get_task
 from .sac import compile_loss, sac_step
-
-METHOD_NAMES = {"learned": "mlirl", "true": "oracle", "fixed": "transfer"}
 
 
 class MLIRLTrainer:
@@ -108,8 +107,9 @@ class MLIRLTrainer:
         if cfg.num_threads:
             torch.set_num_threads(cfg.num_threads)
         seed_everything(cfg.seed)
+        self.device = resolve_device(cfg.device)
         self._check_inputs(transitions, demos, world_model)
-        self.world_model = world_model.requires_grad_(False)
+        self.world_model = world_model.to(self.device).requires_grad_(False)
         self.demos = demos
         # the order below is the order in which the networks draw their initial weights from the seeded RNG
         self._build_sac()
@@ -135,30 +135,28 @@ class MLIRLTrainer:
                              f"{(d, a)}")
         if demos.data["observation"].shape[-1] != d:
             raise ValueError(f"demos have obs dim {demos.data['observation'].shape[-1]}, task {cfg.task} has {d}")
-        if cfg.reward_source not in ("learned", "true", "fixed"):
-            raise ValueError(f"reward_source must be 'learned', 'true' or 'fixed', got {cfg.reward_source!r}")
-        if cfg.reward_objective not in ("mlirl", "clare"):
-            raise ValueError(f"reward_objective must be 'mlirl' or 'clare', got {cfg.reward_objective!r}")
-        if cfg.reward_source == "true" and not world_model.predict_reward:
-            raise ValueError("the oracle (reward_source='true') needs a world model with predict_reward=True")
-        if cfg.reward_source == "fixed" and not cfg.reward_path:
-            raise ValueError("reward_source='fixed' (reward transfer) needs reward_path")
-        self.oracle = cfg.reward_source == "true"
-        self.learns_reward = cfg.reward_source == "learned"
-        self.method = "clare" if self.learns_reward and cfg.reward_objective == "clare" else METHOD_NAMES[
-            cfg.reward_source]
+        if cfg.method not in MODEL_BASED_METHODS:
+            raise ValueError(f"method must be one of {MODEL_BASED_METHODS}, got {cfg.method!r}")
+        if cfg.method == "oracle" and not world_model.predict_reward:
+            raise ValueError("the oracle (method='oracle') needs a world model with predict_reward=True")
+        if cfg.method == "transfer" and not cfg.reward_path:
+            raise ValueError("reward transfer (method='transfer') needs reward_path")
+        self.method = cfg.method
+        self.oracle = cfg.method == "oracle"
+        self.learns_reward = cfg.method in ("mlirl", "clare")
 
     def _build_sac(self) -> None:
         """The actor, the critics, ``SACLoss`` (compiled or not), its target updater and optimiser, and the
         evaluated policy (the actor or its moving average)."""
         cfg, d, a = self.cfg, self.task.obs_dim, self.task.act_dim
-        self.actor = make_sac_actor(d, a, cfg.num_cells)
-        self.qvalue = make_qvalue(d, a, cfg.num_cells, layer_norm=cfg.critic_layer_norm)
+        self.actor = make_sac_actor(d, a, cfg.num_cells).to(self.device)
+        self.qvalue = make_qvalue(d, a, cfg.num_cells, layer_norm=cfg.critic_layer_norm).to(self.device)
         target_entropy = cfg.target_entropy if cfg.target_entropy is not None else -a / 2
         self.sac_loss = SACLoss(self.actor, self.qvalue, num_qvalue_nets=cfg.num_qvalue_nets, loss_function="l2",
                                 alpha_init=cfg.alpha_init, target_entropy=target_entropy, delay_qvalue=True,
                                 action_spec=self.actor.spec)
         self.sac_loss.make_value_estimator(gamma=cfg.gamma)
+        self.sac_loss.to(self.device)  # its α and target-entropy buffers
         # the loss the update calls; compiled or not, the parameters and the checkpointed state are self.sac_loss's
         self._sac_forward = compile_loss(self.sac_loss, cfg.sac_compile)
         self.target_updater = SoftUpdate(self.sac_loss, tau=cfg.tau)
@@ -171,7 +169,7 @@ class MLIRLTrainer:
         """r_θ (frozen from ``reward_path`` for reward transfer), its loss (ML-IRL's or CLARE's) and optimiser."""
         cfg, d, a = self.cfg, self.task.obs_dim, self.task.act_dim
         self.reward = make_reward_model(d, a, cfg.reward_hidden, output_clamp=cfg.reward_clamp,
-                                        output_activation=cfg.reward_output)
+                                        output_activation=cfg.reward_output).to(self.device)
         self.clare_data = self.clare_stats = None
         if self.method == "clare":
             self.reward_loss = self._clare_loss(transitions, demos)
@@ -179,7 +177,7 @@ class MLIRLTrainer:
             self.reward_loss = MLIRLRewardLoss(self.reward, estimator=cfg.reward_estimator, gamma=cfg.reward_gamma,
                                                l2_coef=cfg.reward_l2, grad_penalty_coef=cfg.reward_grad_penalty)
         self.reward_optim = adam(self.reward_loss.parameters(), lr=cfg.reward_lr, weight_decay=cfg.reward_weight_decay)
-        if cfg.reward_source == "fixed":
+        if cfg.method == "transfer":
             ck = safe_load(cfg.reward_path)
             self.reward.load_state_dict(ck["reward"] if "reward" in ck else ck)
             self.reward.requires_grad_(False)
@@ -190,19 +188,20 @@ class MLIRLTrainer:
         cfg = self.cfg
         ukey = ("uncertainty", cfg.penalty)
         n = transitions.shape[0]
-        real = transitions.select(*self.KEYS).clone()  # the true reward is left behind here...
+        dev = self.device
+        real = transitions.select(*self.KEYS).to(dev).clone()  # the true reward is left behind here...
         if self.oracle:  # ...except for the oracle baseline, which is trained on it by definition
-            real.set(("next", "reward"), transitions["next", "reward"].reshape(n, 1).clone())
+            real.set(("next", "reward"), transitions["next", "reward"].reshape(n, 1).to(dev).clone())
             if not torch.isfinite(real["next", "reward"]).all():
                 raise ValueError("the oracle needs the true reward, but the dataset's reward has NaN/inf values")
         else:
-            real.set(("next", "reward"), torch.zeros(n, 1))
-        real.set(("next", *ukey), torch.zeros(n, 1))
+            real.set(("next", "reward"), torch.zeros(n, 1, device=dev))
+        real.set(("next", *ukey), torch.zeros(n, 1, device=dev))
         self.relabel = None if self.oracle else Compose(*self._reward_transforms())
-        self.real_buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(n))
+        self.real_buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(n, device=dev))
         self.real_buffer.extend(real)
         capacity = cfg.rollout_batch * cfg.horizon * cfg.model_retain_iters
-        self.model_buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(capacity))
+        self.model_buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(capacity, device=dev))
         self.buffer_keys = (*self.KEYS, ("next", "reward"), ("next", *ukey))
         g = torch.Generator().manual_seed(cfg.seed)
         self.eval_dataset = None
@@ -210,8 +209,9 @@ class MLIRLTrainer:
             idx = torch.randperm(n, generator=g)[: min(n, 20_000)]
             sub = transitions[idx].select("observation", "action", ("next", "reward"))
             if torch.isfinite(sub["next", "reward"]).all():
-                self.eval_dataset = sub
-        self.eval_expert = eval_expert.select("observation", "action", ("next", "reward")) if eval_expert is not None else None
+                self.eval_dataset = sub.to(dev)
+        self.eval_expert = (None if eval_expert is None
+                            else eval_expert.select("observation", "action", ("next", "reward")).to(dev))
 
     def _build_envs(self, transitions: TensorDict, demos: ExpertDemos,
                     termination_fn: Callable[[torch.Tensor], torch.Tensor] | None) -> None:
@@ -219,29 +219,33 @@ class MLIRLTrainer:
         cfg, world_model = self.cfg, self.world_model
         termination = (termination_fn if termination_fn is not None
                        else resolve_termination(cfg.termination, self.task))
+        if isinstance(termination, torch.nn.Module):  # a TerminationPredictor runs on the rollouts' device
+            termination = termination.to(self.device)
         self.model_env = TransformedEnv(
             EnsembleModelEnv(world_model, transitions["observation"], [cfg.rollout_batch], termination,
-                             uncertainty_kinds=(cfg.penalty,), seed=cfg.seed, use_model_reward=self.oracle),
+                             uncertainty_kinds=(cfg.penalty,), seed=cfg.seed, use_model_reward=self.oracle,
+                             device=self.device),
             Compose(*self._reward_transforms(), StepCounter(max_steps=cfg.horizon)),
         )
-        starts = demos.initial_states().repeat_interleave(cfg.reward_rollouts_per_demo, 0)
+        starts = demos.initial_states().repeat_interleave(cfg.reward_rollouts_per_demo, 0).to(self.device)
         # the model env of the reward phase's agent side: the policy's rollouts from the demos' initial states
         self.agent_env = EnsembleModelEnv(world_model, starts, [starts.shape[0]], termination,
-                                          uncertainty_kinds=(), seed=cfg.seed + 1)
+                                          uncertainty_kinds=(), seed=cfg.seed + 1, device=self.device)
         self._reward_starts = starts
         self.estimate_env = None  # the offline estimate of each evaluated policy (model_eval_rollouts)
         self._selected_policy = None  # the evaluated policy with the best estimate of the final window (_select)
         if cfg.model_eval_rollouts:
             init = demos.initial_states()
-            self._estimate_starts = init[torch.arange(cfg.model_eval_rollouts) % init.shape[0]]
+            self._estimate_starts = init[torch.arange(cfg.model_eval_rollouts) % init.shape[0]].to(self.device)
             self.estimate_env = TransformedEnv(
                 EnsembleModelEnv(world_model, self._estimate_starts, [cfg.model_eval_rollouts], termination,
-                                 uncertainty_kinds=(cfg.penalty,), seed=cfg.seed + 2, use_model_reward=self.oracle),
+                                 uncertainty_kinds=(cfg.penalty,), seed=cfg.seed + 2, use_model_reward=self.oracle,
+                                 device=self.device),
                 Compose(*self._reward_transforms()),
             )
         self.collector = Collector(self.model_env, self.actor, frames_per_batch=cfg.rollout_batch * cfg.horizon,
                                    total_frames=-1, reset_at_each_iter=True, auto_register_policy_transforms=False,
-                                   exploration_type=ExplorationType.RANDOM)
+                                   exploration_type=ExplorationType.RANDOM, device=self.device)
         self._collector_iter = None
 
     def _reward_transforms(self) -> list:
@@ -297,7 +301,7 @@ class MLIRLTrainer:
         env = self.agent_env
         td = env.reset(TensorDict(observation=self._reward_starts, batch_size=env.batch_size), set_state=True)
         obs, act, alive = [], [], []
-        live = torch.ones(env.batch_size, dtype=torch.bool)
+        live = torch.ones(env.batch_size, dtype=torch.bool, device=self.device)
         with set_exploration_type(ExplorationType.RANDOM):
             for _ in range(cfg.reward_horizon):  # stops early once every rollout has ended
                 td = self.policy(td)
@@ -314,8 +318,7 @@ class MLIRLTrainer:
 
     def expert_batch(self) -> TensorDict:
         T = self.cfg.reward_horizon
-        traj = self.demos.trajectories()[:, :T]
-        return traj
+        return self.demos.trajectories()[:, :T].to(self.device)
 
     def reward_update(self) -> TensorDict:
         """``reward_steps`` steps of the reward loss. ML-IRL: the agent side is refreshed once per phase; CLARE:
@@ -327,7 +330,7 @@ class MLIRLTrainer:
                     expert=self._expert_pairs[torch.randint(self._expert_pairs.shape[0], (B,))],
                     data=self.clare_data[torch.randint(self.clare_data.shape[0], (B,))],
                     agent=self.model_buffer.sample(B).select("observation", "action")))
-            out["agent_pairs"] = torch.tensor(float(B))
+            out["agent_pairs"] = torch.tensor(float(B), device=self.device)
             return out
         agent = self.agent_batch()
         expert = self.expert_batch()
@@ -337,7 +340,8 @@ class MLIRLTrainer:
         td = TensorDict(expert=expert, agent=agent)
         for _ in range(self.cfg.reward_steps):
             out = self._reward_step(td)
-        out["agent_pairs"] = torch.tensor(float(agent["mask"].sum() if "mask" in agent.keys() else agent.numel()))
+        out["agent_pairs"] = torch.tensor(float(agent["mask"].sum() if "mask" in agent.keys() else agent.numel()),
+                                          device=self.device)
         return out
 
     def _reward_step(self, td: TensorDict) -> TensorDict:
@@ -354,11 +358,11 @@ class MLIRLTrainer:
         """CLARE's loss, and its data ``D = dataset ∪ demos`` with the weights β from the world model's
         uncertainty (:func:`~torchrl_mlirl.objectives.clare_weights`), computed once: the world model is fixed."""
         cfg = self.cfg
-        self._expert_pairs = demos.transitions().select("observation", "action")
-        obs = torch.cat([transitions["observation"], self._expert_pairs["observation"]])
-        act = torch.cat([transitions["action"], self._expert_pairs["action"]])
+        self._expert_pairs = demos.transitions().select("observation", "action").to(self.device)
+        obs = torch.cat([transitions["observation"].to(self.device), self._expert_pairs["observation"]])
+        act = torch.cat([transitions["action"].to(self.device), self._expert_pairs["action"]])
         n_data = transitions.shape[0]
-        is_expert = torch.arange(obs.shape[0]) >= n_data
+        is_expert = torch.arange(obs.shape[0], device=self.device) >= n_data
         u = pair_uncertainty(self.world_model, obs, act, cfg.clare_uncertainty, seed=cfg.seed)
         beta, z = clare_weights(u, is_expert, cfg.clare_threshold)
         self.clare_data = TensorDict(observation=obs, action=act, weight=beta, batch_size=[obs.shape[0]])
@@ -395,7 +399,9 @@ class MLIRLTrainer:
         with torch.random.fork_rng(devices=[]), set_exploration_type(ExplorationType.DETERMINISTIC):
             env.set_seed(self.cfg.seed + 2)
             td = env.reset(TensorDict(observation=self._estimate_starts, batch_size=[n]), set_state=True)
-            ret, length, live = torch.zeros(n), torch.zeros(n), torch.ones(n, dtype=torch.bool)
+            dev = self.device
+            ret, length = torch.zeros(n, device=dev), torch.zeros(n, device=dev)
+            live = torch.ones(n, dtype=torch.bool, device=dev)
             for _ in range(self.task.max_episode_steps or 1000):
                 td = env.step(self.policy(td))
                 ret += td["next", "reward"].reshape(n) * live
@@ -467,10 +473,7 @@ class MLIRLTrainer:
                     self._select(ev, total)
                     logs.update({f"eval_{k}": v for k, v in ev.items() if isinstance(v, (int, float))})
                     bar.set_postfix(ret=f"{ev['return_mean']:.0f}", demo=f"{self.demos.mean_return:.0f}")
-                if self.logger is not None:
-                    for k, v in logs.items():
-                        if v is not None and np.isfinite(v):
-                            self.logger.log_scalar(k, v, step=st["sac_updates"])
+                log_metrics(self.logger, logs, st["sac_updates"])
                 bar.update(1)
                 if st["iteration"] % cfg.checkpoint_every == 0 or last:
                     st["wall_clock_s"] += time.perf_counter() - t0
@@ -498,7 +501,7 @@ class MLIRLTrainer:
         final = self.state["history"][-1] if self.state["history"] else {}
         st = self.state
         return run_summary(
-            self.task.name, self.cfg.dataset, self.method, self.cfg.seed, self.demos,
+            self.task.name, self.cfg.dataset_type, self.method, self.cfg.seed, self.demos,
             st["history"], window=self.cfg.eval_last, unit=self.cfg.sac_updates_per_iter, workdir=self.workdir,
             budget={"iterations": self.cfg.num_iters, "sac_updates": self.cfg.num_iters * self.cfg.sac_updates_per_iter},
             uses_true_reward=self.oracle,
@@ -530,7 +533,7 @@ class MLIRLTrainer:
 
     def load_checkpoint(self, path: str | os.PathLike) -> None:
         ck = safe_load(path)
-        check_resume_config(ck.get("config"), self.cfg.to_dict(), path, defaults=MLIRLConfig().to_dict())
+        check_resume_config(upgrade_config(ck.get("config")), self.cfg.to_dict(), path, defaults=MLIRLConfig().to_dict())
         self.sac_loss.load_state_dict(ck["sac_loss"])
         if self.policy is not self.actor:
             self.policy.load_state_dict(ck["actor_ema"])
@@ -541,10 +544,13 @@ class MLIRLTrainer:
         n = ck["model_buffer_len"]
         if n:
             # same storage positions as before; the FIFO cursor is restored after the refill
-            self.model_buffer.extend(TensorDict(ck["model_buffer"], batch_size=[n]))
+            self.model_buffer.extend(TensorDict(ck["model_buffer"], batch_size=[n]).to(self.device))
             self.model_buffer._writer.load_state_dict(ck["model_buffer_writer"])
-        self.model_env.base_env.rng.set_state(ck["model_env_rng"])
-        # (checkpoints written before the rename call it reward_env_rng)
-        self.agent_env.rng.set_state(ck["agent_env_rng"] if "agent_env_rng" in ck else ck["reward_env_rng"])
+        # (saved on another device, the envs' generator states do not fit: reseeded, see restore_generator;
+        # checkpoints written before the rename call the agent env's reward_env_rng)
+        it = ck["state"]["iteration"]
+        restore_generator(self.model_env.base_env.rng, ck["model_env_rng"], self.cfg.seed + it)
+        restore_generator(self.agent_env.rng, ck["agent_env_rng"] if "agent_env_rng" in ck else ck["reward_env_rng"],
+                          self.cfg.seed + 1 + it)
         set_rng_state(ck["rng"])
         self.state = ck["state"]

@@ -28,16 +28,19 @@ from ..checkpoint import (
     seed_everything,
     set_rng_state,
 )
+from ..config import upgrade_config
 from ..data.demos import ExpertDemos
+from ..device import resolve_device
 from ..evaluation import run_summary, training_evaluation
-from ..loggers import make_logger
+from ..loggers import log_metrics, make_logger
 from ..protocol import OFFLINE_ITERATION, is_eval_iteration
 from ..tasks import get_task
 
 
 class OfflinePolicyTrainer:
-    """Base of the offline baselines; ``config`` needs ``task``, ``dataset``, ``seed``, ``num_steps``,
-    ``eval_every``, ``eval_last``, ``eval_episodes`` and ``logger``; ``method`` names the run in its summary."""
+    """Base of the offline baselines; ``config`` needs ``task``, ``dataset_type``, ``seed``, ``num_steps``,
+    ``eval_every``, ``eval_last``, ``eval_episodes``, ``logger`` and ``device`` (``self.device``: where a subclass builds
+    its networks and buffers); ``method`` names the run in its summary."""
 
     method: str = ""
     actor: torch.nn.Module
@@ -51,6 +54,7 @@ class OfflinePolicyTrainer:
             raise ValueError(f"demos have obs dim {demos.data['observation'].shape[-1]}, task {config.task} has "
                              f"{self.task.obs_dim}")
         self.demos = demos
+        self.device = resolve_device(config.device)
         self.workdir = Path(workdir)
         self.workdir.mkdir(parents=True, exist_ok=True)
         seed_everything(config.seed)
@@ -62,7 +66,7 @@ class OfflinePolicyTrainer:
         """Call at the end of the subclass's ``__init__`` (once ``loss`` and ``optim`` exist)."""
         if resume and self.ckpt_path.exists():
             ck = safe_load(self.ckpt_path)
-            check_resume_config(ck.get("config"), dataclasses.asdict(self.cfg), self.ckpt_path,
+            check_resume_config(upgrade_config(ck.get("config")), dataclasses.asdict(self.cfg), self.ckpt_path,
                                 defaults=dataclasses.asdict(type(self.cfg)()))
             self.loss.load_state_dict(ck["loss"])
             self.optim.load_state_dict(ck["optim"])
@@ -98,9 +102,8 @@ class OfflinePolicyTrainer:
                 if self._is_eval_step(st["steps"]):
                     ev = self.evaluate()
                     st["history"].append(ev)
-                    if self.logger is not None:
-                        for k, v in {**{k: float(v) for k, v in out.items()}, "eval_return": ev["return_mean"]}.items():
-                            self.logger.log_scalar(k, v, step=st["steps"])
+                    log_metrics(self.logger, {**{k: float(v) for k, v in out.items()},
+                                              "eval_return": ev["return_mean"]}, st["steps"])
                     bar.set_postfix(ret=f"{ev['return_mean']:.0f}")
                     st["wall_clock_s"] += time.perf_counter() - t0
                     t0 = time.perf_counter()
@@ -114,7 +117,7 @@ class OfflinePolicyTrainer:
         return summary
 
     def summary(self) -> dict:
-        return run_summary(self.task.name, self.cfg.dataset, self.method, self.cfg.seed, self.demos,
+        return run_summary(self.task.name, self.cfg.dataset_type, self.method, self.cfg.seed, self.demos,
                            self.state["history"], window=self.cfg.eval_last, unit=OFFLINE_ITERATION, workdir=self.workdir,
                            budget={"gradient_steps": self.cfg.num_steps}, sac_updates=0, gradient_steps=self.state["steps"],
                            wall_clock_s=self.state["wall_clock_s"], config=dataclasses.asdict(self.cfg))

@@ -47,7 +47,7 @@ _KEYS = ("observation", "action", ("next", "observation"), ("next", "terminated"
 class OfflineILConfig:
     task: str = "hopper"
     """Task name."""
-    dataset: str = "medium-expert"
+    dataset_type: str = "medium-expert"
     """Dataset type (recorded in the summary)."""
     method: str = "iqlearn"
     """``iqlearn`` or ``valuedice``."""
@@ -84,6 +84,8 @@ class OfflineILConfig:
     """Deterministic episodes per evaluation."""
     logger: str = "csv"
     """``csv``, ``tensorboard``, ``wandb`` or ``""``."""
+    device: str = "cpu"
+    """Where the networks, their data and the updates live (``cpu``, ``cuda``, …); evaluation runs on the CPU."""
     extra: dict = field(default_factory=dict)
     """Free-form notes stored with the results."""
 
@@ -105,8 +107,8 @@ class OfflineILTrainer(OfflinePolicyTrainer):
         self.method = cfg.method
         super().__init__(cfg, demos, workdir)
         d, a = self.task.obs_dim, self.task.act_dim
-        self.actor = make_sac_actor(d, a, cfg.num_cells)
-        critic = make_qvalue(d, a, cfg.num_cells)
+        self.actor = make_sac_actor(d, a, cfg.num_cells).to(self.device)
+        critic = make_qvalue(d, a, cfg.num_cells).to(self.device)
         if cfg.method == "iqlearn":
             self.loss = IQLearnLoss(self.actor, critic, gamma=cfg.gamma, alpha=cfg.alpha, chi2_coef=cfg.chi2_coef,
                                     chi2_samples=cfg.chi2_samples)
@@ -116,14 +118,16 @@ class OfflineILTrainer(OfflinePolicyTrainer):
                                       replay_regularization=cfg.replay_regularization,
                                       grad_penalty_coef=cfg.grad_penalty_coef)
             self.critic_key, critic_params = "loss_nu", self.loss.nu_network_params
+        self.loss.to(self.device)
         self.optim = adam([{"params": list(self.loss.actor_network_params.values(True, True)), "lr": cfg.actor_lr},
                            {"params": list(critic_params.values(True, True)), "lr": cfg.critic_lr}], lr=cfg.critic_lr)
-        expert = demos.transitions().select(*_KEYS)
+        dev = self.device
+        expert = demos.transitions().select(*_KEYS).to(dev)
         expert["action"] = expert["action"].clamp(-1 + 1e-3, 1 - 1e-3)  # tanh log-density finite (IQ-Learn's V)
-        self.expert_buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(expert.shape[0]))
+        self.expert_buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(expert.shape[0], device=dev))
         self.expert_buffer.extend(expert)
-        self.data_buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(transitions.shape[0]))
-        self.data_buffer.extend(transitions.select(*_KEYS).clone())  # the true reward is left behind
+        self.data_buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(transitions.shape[0], device=dev))
+        self.data_buffer.extend(transitions.select(*_KEYS).to(dev).clone())  # the true reward is left behind
         self.maybe_resume(resume)
 
     def update(self) -> TensorDict:

@@ -34,7 +34,7 @@ from tqdm.auto import tqdm
 from ..checkpoint import atomic_save, rng_state, safe_load, set_rng_state
 from ..envs.real_env import make_real_env
 from ..evaluation import evaluate_policy
-from ..loggers import make_logger
+from ..loggers import log_metrics, make_logger
 from ..modules.actor_critic import make_qvalue, make_sac_actor
 from ..optim import adam
 from ..tasks import get_task
@@ -282,9 +282,7 @@ class OnlineSACTrainer:
                     for _ in range(int(cfg.utd * data.numel())):
                         logs = self._update()
                         st["updates"] += 1
-                    if self.logger is not None:
-                        for k, v in logs.items():
-                            self.logger.log_scalar(k, v, step=st["frames"])
+                    log_metrics(self.logger, logs, st["frames"])
                 if st["frames"] >= next_eval or st["frames"] >= cfg.total_frames:
                     ev = self._evaluate()
                     st["history"].append(ev)
@@ -294,10 +292,8 @@ class OnlineSACTrainer:
                     next_eval = st["frames"] + (cfg.eval_every_near_target if near else cfg.eval_every)
                     bar.set_postfix(ret=f"{score:.0f}", target=cfg.target_return)
                     st["reached_target"] = self._check_target(ev, score)
-                    if self.logger is not None:
-                        for k, v in ev.items():
-                            if k not in ("frames", "overshoot"):
-                                self.logger.log_scalar(k, v, step=st["frames"])
+                    log_metrics(self.logger, {k: v for k, v in ev.items() if k not in ("frames", "overshoot")},
+                                st["frames"])
                     st["wall_clock_s"] += time.perf_counter() - t0
                     t0 = time.perf_counter()
                     self._save()
