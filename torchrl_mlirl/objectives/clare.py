@@ -17,8 +17,10 @@ expert pairs the model is unsure of moved, evenly, onto the pairs of ``D`` it is
 In ``MLIRLTrainer`` (``method="clare"``, ``--method clare``) CLARE shares everything with ML-IRL but the
 reward step, so that the two methods compare on their reward learning alone. Choices, against the authors' code:
 
-- the policy phase is the project's (SAC on model rollouts of the cell's horizon from dataset states, rewarded
-  ``r_θ − λ·U``, 5% real data, the task's termination); theirs: horizon 5 from expert states, no penalty, no
+- the policy phase is the project's (SAC on model rollouts of the cell's horizon from dataset states, the cell's
+  real-data share, the task's termination), rewarded by r_θ alone: λ = 0, as theirs (``METHOD_SETTINGS``; under
+  the cell's λ the policy falls at once, see ``benchmarks/results/mlirl_vs_clare/``); theirs: horizon 5 from
+  expert states, no penalty, no
   termination, a behaviour-cloning term (weight 0.25) in the actor loss, and a critic target without bootstrapping
   (``r + done·γ·Q'`` with ``done ≡ 0``, a bug we do not copy);
 - ``D`` is the whole dataset plus the demos (theirs: 10k pairs sampled from each); β uses ``max_aleatoric`` over the
