@@ -10,12 +10,13 @@ other settings than the cell would run with now: per-task config file, defaults 
     python scripts/benchmark.py --tasks hopper halfcheetah walker2d --datasets medium-expert \
         --methods mlirl bc oracle --demos 5 --seeds 0 1 --experts ../shared/experts --workers 2
 
-Methods: ``mlirl``, ``oracle`` (true reward: an upper reference), ``bc`` (demos only), ``iqlearn``, ``valuedice``
-(demos + dataset) and ``transfer`` (the model-based SAC on the frozen r_θ of the ``mlirl`` cell of dataset
+Methods: ``mlirl``, ``clare``, ``oracle`` (true reward: an upper reference), ``bc`` (demos only), ``iqlearn`` and
+``valuedice`` (demos + dataset), ``valuedice_demos`` (ValueDICE on the demos only, as the paper runs it) and
+``transfer`` (the model-based SAC on the frozen r_θ of the ``mlirl`` cell of dataset
 ``--transfer-from`` with the same task, demos and seed; transfer cells run after all others).
 
 Budgets are gradient steps: ``--budget-steps N`` gives every method N (SAC updates for mlirl/oracle/transfer,
-i.e. N / ``sac_updates_per_iter`` iterations; actor steps for bc/iqlearn/valuedice). Per method, ``--set``
+i.e. N / ``sac_updates_per_iter`` iterations; actor steps for the model-free methods). Per method, ``--set``
 (``MLIRLConfig`` fields), ``--bc-set`` (``BCConfig``) and ``--il-set`` (``OfflineILConfig``) override; without
 them the per-cell config files and the dataclass defaults apply.
 
@@ -68,7 +69,8 @@ def cell_command(a, task, dataset, method, demos, seed) -> list[str]:
 
 def cell_overrides(a, method: str, task: str = "hopper", dataset: str = "medium-expert") -> list[str]:
     """The ``key=value`` config overrides a cell of ``method`` runs with (budget first, then the ``--*set`` list)."""
-    extra = list({"bc": a.bc_set, "iqlearn": a.il_set, "valuedice": a.il_set}.get(method, a.set))
+    extra = list({"bc": a.bc_set, "iqlearn": a.il_set, "valuedice": a.il_set,
+                  "valuedice_demos": a.il_set}.get(method, a.set))
     if a.budget_steps:
         extra = [*budget_overrides(method, a.budget_steps, a.set, task, dataset), *extra]
     return extra
@@ -208,7 +210,7 @@ def main(argv=None) -> int:
     p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="MLIRLConfig overrides (mlirl, oracle, transfer)")
     p.add_argument("--bc-set", nargs="*", default=[], metavar="KEY=VALUE", help="BCConfig overrides (bc)")
     p.add_argument("--il-set", nargs="*", default=[], metavar="KEY=VALUE",
-                   help="OfflineILConfig overrides (iqlearn, valuedice)")
+                   help="OfflineILConfig overrides (iqlearn, valuedice, valuedice_demos)")
     p.add_argument("--budget-steps", type=int, default=None,
                    help="gradient steps of every method (SAC updates for mlirl/oracle/transfer, actor steps for the "
                         "others); the --set lists may still override")

@@ -54,7 +54,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="clare: CLARE (Yue et al. 2023), the same world model and SAC with CLARE's reward step; "
                         "oracle: the same model-based SAC on the TRUE reward (an upper reference, not IRL); "
                         "bc: behaviour cloning on the demos (--set takes BCConfig fields); iqlearn, valuedice: the "
-                        "offline imitation baselines (--set takes OfflineILConfig fields); transfer: the same "
+                        "offline imitation baselines on demos + dataset (--set takes OfflineILConfig fields); "
+                        "valuedice_demos: ValueDICE on the demos alone, as the paper runs it; transfer: the same "
                         "model-based SAC on a frozen r_θ from --reward-from (reward transfer)")
     p.add_argument("--reward-from", default=None,
                    help="for --method transfer: an ML-IRL run folder (or its checkpoint.pt) whose r_θ labels the data")

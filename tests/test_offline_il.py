@@ -51,3 +51,24 @@ def test_learning_rates_default_to_each_papers(hopper_random, tmp_path):
     demos = ExpertDemos.from_transitions(hopper_random, num_trajectories=2)
     t = OfflineILTrainer(tiny("valuedice", actor_lr=2e-4), hopper_random, demos, tmp_path)
     assert [g["lr"] for g in t.optim.param_groups] == [2e-4, 1e-3]
+
+
+def test_valuedice_on_the_demos_alone(hopper_random, tmp_path):
+    """``valuedice_demos`` (the paper's ValueDICE): both sides from the demos, no dataset read; its run is named so."""
+    from torchrl_mlirl.config import run_config
+
+    demos = ExpertDemos.from_transitions(hopper_random, num_trajectories=3)
+    small = {"num_steps": 40, "eval_every": 20, "eval_episodes": 1, "num_cells": (32, 32), "batch_size": 64,
+             "logger": ""}
+    cfg = run_config("valuedice_demos", "hopper", "medium", seed=1, overrides=small)
+    assert (cfg.method, cfg.policy_data, cfg.dataset_type, cfg.seed) == ("valuedice", "demos", "medium", 1)
+    tr = OfflineILTrainer(cfg, None, demos, tmp_path)
+    n = len(demos.transitions())
+    assert len(tr.data_buffer) == len(tr.expert_buffer) == n  # the replay side is the demos
+    assert torch.equal(tr.data_buffer[:n]["observation"], tr.expert_buffer[:n]["observation"])
+    s = tr.train()
+    assert s["method"] == "valuedice_demos" and s["gradient_steps"] == 40
+    with pytest.raises(ValueError, match="needs the dataset's transitions"):
+        OfflineILTrainer(tiny("valuedice"), None, demos, tmp_path / "b")
+    with pytest.raises(ValueError, match="policy_data must be"):
+        tiny("valuedice", policy_data="replay")

@@ -281,8 +281,9 @@ authors' policy phase has no uncertainty penalty: λ = 0 here too. Under the cel
 CLARE's small reward (≈ 0.08 per step) is far below the penalty (0.6–1.9) and the policy learns to fall at once:
 L10 0.2% of the demonstrator, against 86.5% with λ = 0 on the same setting
 (``benchmarks/results/mlirl_vs_clare/``)."""
-MODEL_FREE_METHODS = ("bc", "iqlearn", "valuedice")
-"""Methods without a world model: BC (``BCConfig``), IQ-Learn and ValueDICE (``OfflineILConfig``)."""
+MODEL_FREE_METHODS = ("bc", "iqlearn", "valuedice", "valuedice_demos")
+"""Methods without a world model: BC (``BCConfig``), IQ-Learn and ValueDICE (``OfflineILConfig``; on demos + dataset,
+or, ``valuedice_demos``, on the demos alone as the paper runs it)."""
 METHODS = (*MODEL_BASED_METHODS, *MODEL_FREE_METHODS)
 
 
@@ -308,7 +309,7 @@ def parse_overrides(items: list[str]) -> dict[str, Any]:
 def run_config(method: str, task: str, dataset_type: str, seed: int = 0, overrides: dict[str, Any] | None = None,
                path: str | Path | None = None, reward_from: str | Path | None = None):
     """The config a run of ``method`` on (``task``, ``dataset``) trains under: ``BCConfig`` (bc),
-    ``OfflineILConfig`` (iqlearn, valuedice) from their defaults and ``overrides``; ``MLIRLConfig`` (mlirl,
+    ``OfflineILConfig`` (iqlearn, valuedice, valuedice_demos) from their defaults and ``overrides``; ``MLIRLConfig`` (mlirl,
     clare, oracle, transfer) from :func:`load_config` with the method's settings (``METHOD_SETTINGS``; transfer:
     :func:`transfer_overrides` of ``reward_from``) under ``overrides``. Unknown fields raise
     ``ValueError``.
@@ -321,7 +322,9 @@ def run_config(method: str, task: str, dataset_type: str, seed: int = 0, overrid
     if method in MODEL_FREE_METHODS:
         from .trainers import BCConfig, OfflineILConfig
 
-        cls, extra = (BCConfig, {}) if method == "bc" else (OfflineILConfig, {"method": method})
+        cls, extra = ((BCConfig, {}) if method == "bc" else
+                      (OfflineILConfig, {"method": "valuedice", "policy_data": "demos"}) if method == "valuedice_demos"
+                      else (OfflineILConfig, {"method": method}))
         try:
             return cls(task=task, dataset_type=dataset_type, seed=seed, **extra, **overrides)
         except TypeError as e:

@@ -2,7 +2,7 @@
 Generative World Models: A Maximum Likelihood Framework for Offline Inverse Reinforcement Learning",
 % of the paper's expert return, D4RL v2 MuJoCo, as the project's issues quote them (16: ML-IRL; 17: BC, ValueDICE,
 1 demo; 21: CLARE). The paper's BC and ValueDICE train on the expert demos only and score the same on every dataset
-type. Our % is of the demonstrator of each run's own demos, on our rebuilt D4RL-style datasets: comparable in kind,
+type: its ValueDICE figures are this project's ``valuedice_demos`` (``valuedice`` here also reads the dataset). Our % is of the demonstrator of each run's own demos, on our rebuilt D4RL-style datasets: comparable in kind,
 not in digits.
 
 Example:
@@ -28,7 +28,7 @@ def _table() -> dict[tuple[str, str, str, int], float]:
         out[(task, "medium-expert", "bc", 1)] = bc_1
         for dataset in _DATASETS:
             out[(task, dataset, "bc", 5)] = bc
-            out[(task, dataset, "valuedice", 5)] = vdice
+            out[(task, dataset, "valuedice_demos", 5)] = vdice  # the paper's ValueDICE: demos only
     for task, figures in zip(_TASKS, ((86, 82, 95), (7, 4, 5), (4, 5, 18))):
         for dataset, v in zip(_DATASETS, figures):
             out[(task, dataset, "clare", 5)] = v

@@ -99,9 +99,9 @@ def train(method: str, cfg, demos: ExpertDemos, workdir: str | Path, *, eval_exp
     workdir = Path(workdir)
     if method == "bc":  # demos only: no dataset, no world model
         return BCTrainer(cfg, demos, workdir).train()
-    if method in MODEL_FREE_METHODS:  # demos + the reward-free dataset, no world model
-        return OfflineILTrainer(cfg, load_run_dataset(cfg.task, cfg.dataset_type, dataset, root)[1], demos,
-                                workdir).train()
+    if method in MODEL_FREE_METHODS:  # demos + the reward-free dataset (or the demos alone), no world model
+        data = None if cfg.policy_data == "demos" else load_run_dataset(cfg.task, cfg.dataset_type, dataset, root)[1]
+        return OfflineILTrainer(cfg, data, demos, workdir).train()
     ckpt = workdir / "checkpoint.pt"
     if ckpt.exists():
         check_resume_config(upgrade_config(safe_load(ckpt).get("config")), cfg.to_dict(), ckpt, defaults=type(cfg)().to_dict())

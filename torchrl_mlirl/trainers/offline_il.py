@@ -1,7 +1,8 @@
 """Offline imitation baselines on the same data as ML-IRL: IQ-Learn and ValueDICE (``torchrl_mlirl.objectives``).
 
 Each update samples an ``expert`` minibatch from the demos and a ``policy`` minibatch from the reward-free dataset
-transitions (the true reward is dropped on entry), and takes one Adam step on ``loss_qvalue``/``loss_nu`` +
+transitions (the true reward is dropped on entry), or, with ``policy_data="demos"`` (``--method valuedice_demos``:
+the paper's ValueDICE, "we only use the expert demonstrations to train their agents"), from the demos as well, and takes one Adam step on ``loss_qvalue``/``loss_nu`` +
 ``loss_actor`` (the losses detach what the other side owns, so one backward serves both; the actor and the critic
 have their own learning rates). Scored with the same deterministic real-env evaluation as ML-IRL; resumable from
 ``workdir/checkpoint.pt``; writes ``summary.json`` with the shared fields (``reward_pearson`` stays null: neither
@@ -51,6 +52,10 @@ class OfflineILConfig:
     """Dataset type (recorded in the summary)."""
     method: str = "iqlearn"
     """``iqlearn`` or ``valuedice``."""
+    policy_data: str = "dataset"
+    """Where the ``policy`` side (ValueDICE's replay, IQ-Learn's offline pairs) comes from: ``"dataset"``, the
+    reward-free dataset; ``"demos"``, the demos themselves (the paper trains ValueDICE so; the run's method is then
+    named ``<method>_demos``, and no dataset is read)."""
     seed: int = 0
     """Seed of torch, the minibatches and the evaluation envs."""
     num_steps: int = 100_000
@@ -92,19 +97,25 @@ class OfflineILConfig:
     def __post_init__(self):
         if self.method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {self.method!r}")
+        if self.policy_data not in ("dataset", "demos"):
+            raise ValueError(f"policy_data must be 'dataset' or 'demos', got {self.policy_data!r}")
         actor_lr, critic_lr = PAPER_LRS[self.method]
         self.actor_lr = actor_lr if self.actor_lr is None else self.actor_lr
         self.critic_lr = critic_lr if self.critic_lr is None else self.critic_lr
 
 
 class OfflineILTrainer(OfflinePolicyTrainer):
-    """IQ-Learn or ValueDICE on ``demos`` (expert side) and ``transitions`` (the offline dataset, reward unused)."""
+    """IQ-Learn or ValueDICE on ``demos`` (expert side) and ``transitions`` (the offline dataset, reward unused; with
+    ``policy_data="demos"`` the demos again, and ``transitions`` may be ``None``)."""
 
-    def __init__(self, config: OfflineILConfig, transitions: TensorDict, demos: ExpertDemos,
+    def __init__(self, config: OfflineILConfig, transitions: TensorDict | None, demos: ExpertDemos,
                  workdir: str | os.PathLike, resume: bool = True):
         cfg = config
-        validate_transitions(transitions, task=cfg.task)
-        self.method = cfg.method
+        if cfg.policy_data == "dataset":
+            if transitions is None:
+                raise ValueError("policy_data='dataset' needs the dataset's transitions")
+            validate_transitions(transitions, task=cfg.task)
+        self.method = cfg.method if cfg.policy_data == "dataset" else f"{cfg.method}_demos"
         super().__init__(cfg, demos, workdir)
         d, a = self.task.obs_dim, self.task.act_dim
         self.actor = make_sac_actor(d, a, cfg.num_cells).to(self.device)
@@ -126,8 +137,9 @@ class OfflineILTrainer(OfflinePolicyTrainer):
         expert["action"] = expert["action"].clamp(-1 + 1e-3, 1 - 1e-3)  # tanh log-density finite (IQ-Learn's V)
         self.expert_buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(expert.shape[0], device=dev))
         self.expert_buffer.extend(expert)
-        self.data_buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(transitions.shape[0], device=dev))
-        self.data_buffer.extend(transitions.select(*_KEYS).to(dev).clone())  # the true reward is left behind
+        policy = expert if cfg.policy_data == "demos" else transitions.select(*_KEYS).to(dev).clone()
+        self.data_buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(policy.shape[0], device=dev))
+        self.data_buffer.extend(policy)  # the true reward is left behind
         self.maybe_resume(resume)
 
     def update(self) -> TensorDict:
