@@ -53,6 +53,11 @@ def test_script_writes_table_and_charts(tmp_path):
     assert ("| hopper | medium-expert | mlirl | 5 | 1 (0) | 100,000 | 75.0 ± 0.0 (0) | 95 | 5.0 | 800.0 ± 0.0 | 80.0 ± 0.0 "
             "| 70.0 | 90.0 | 65.0 (20 ep.) |") in md
     assert "| walker2d | medium-expert | bc | 5 | 1 (0) | 3,000 | – | 43 | – | 300.0 ± 0.0 | 30.0 ± 0.0 | 20.0 | 40.0 | – |" in md
+    # the paper's layout: one line per cell, ML-IRL's L10 with its seed count and the paper's figure, BC without
+    # an L10 score ('–'), the paper's ML-IRL figure of a cell that has no run of it
+    assert "## The paper's table, 5 demos" in md
+    assert "| hopper | medium-expert | 95 | **75.0 ± 0.0** (1) [95] | – | – | – | – | – | – | " in md
+    assert "| walker2d | medium-expert | 78 | – | – | – | – | – | – | – | – | – | – |" in md
     plots = tmp_path / "plots"  # beside RESULTS.md
     assert (plots / "bars_hopper.png").exists() and (plots / "bars_walker2d.png").exists()
     assert (plots / "curves_hopper-medium-expert-d5.png").exists()  # learning curves, a band over seeds

@@ -75,11 +75,25 @@ def aggregate(summaries: list[dict]) -> list[dict]:
                                                   if r.get("l10_within_std") is not None])
         row["rescored_episodes"] = sorted({r["rescored_episodes"] for r in runs if "rescored_episodes" in r})
         row["steps"] = sorted({steps_of(r) for r in runs})
+        row["l10_d4rl_mean"], row["l10_d4rl_std"] = _stat([_d4rl(r["task"], r.get("l10_return")) for r in runs])
+        row["wall_clock_min"], _ = _stat([r["wall_clock_s"] / 60 for r in runs if r.get("wall_clock_s") is not None])
         # transfer cells: the ML-IRL run(s) whose frozen r_θ labelled the data (the reward file's folder)
         row["reward_from"] = sorted({Path(r["config"]["reward_path"]).parent.name for r in runs
                                      if r.get("config", {}).get("reward_path")})
         rows.append(row)
     return rows
+
+
+def _d4rl(task: str, value: float | None) -> float | None:
+    """The D4RL-normalised score of a return (``None`` for none, or a task without D4RL references)."""
+    from .tasks import get_task
+
+    if value is None:
+        return None
+    try:
+        return get_task(task).d4rl_normalized(value)
+    except ValueError:  # a task this process cannot derive (its env is not installed): no reference
+        return None
 
 
 def compare_at_step(summaries: list[dict], by: str) -> list[dict]:
@@ -126,6 +140,51 @@ def _fmt(m, s, digits=1) -> str:
     return "–" if m is None else f"{m:.{digits}f} ± {s:.{digits}f}"
 
 
+PAPER_COLUMNS = (("mlirl", "ML-IRL"), ("clare", "CLARE"), ("oracle", "oracle (true reward)"), ("bc", "BC"),
+                 ("iqlearn", "IQ-Learn"), ("valuedice_demos", "ValueDICE (demos)"),
+                 ("valuedice", "ValueDICE (demos + data)"))
+"""The methods of :func:`paper_table`, in its column order."""
+
+
+def paper_table(rows: list[dict], num_demos: int) -> list[str]:
+    """The paper's layout: one line per (task, dataset) with ``num_demos`` demos; the paper's ML-IRL figure, then
+    each method's L10 (mean ± std over seeds, % of the demonstrator; the number of seeds in brackets and the
+    paper's figure, where it has one, in square brackets), and ML-IRL's L10 D4RL-normalised, its reward Pearson
+    (final evaluation, held-out expert transitions) and wall-clock per run. '–': no run with an L10 score.
+
+    >>> row = {"task": "hopper", "dataset": "medium-expert", "method": "mlirl", "num_demos": 5, "l10_seeds": [0, 1],
+    ...        "l10_percent_mean": 97.0, "l10_percent_std": 2.0, "l10_d4rl_mean": 100.0, "l10_d4rl_std": 3.0,
+    ...        "pearson_mean": 0.5, "pearson_std": 0.1, "wall_clock_min": 50.0}
+    >>> paper_table([row], 5)[-1]
+    '| hopper | medium-expert | 95 | **97.0 ± 2.0** (2) [95] | – | – | – | – | – | – | 100.0 ± 3.0 | 0.50 ± 0.10 | 50 |'
+    """
+    cells = defaultdict(dict)
+    for r in rows:
+        if r["num_demos"] == num_demos:
+            cells[(r["task"], r["dataset"])][r["method"]] = r
+    lines = ["| task | dataset | paper ML-IRL % | " + " | ".join(name for _, name in PAPER_COLUMNS)
+             + " | ML-IRL D4RL-normalised (L10) | ML-IRL reward Pearson | ML-IRL min per run |",
+             "|" + "---|" * (len(PAPER_COLUMNS) + 6)]
+    for (task, dataset), by_method in sorted(cells.items()):
+        paper = paper_percent(task, dataset, "mlirl", num_demos)
+        out = [task, dataset, "–" if paper is None else f"{paper:.0f}"]
+        for method, _ in PAPER_COLUMNS:
+            r = by_method.get(method)
+            if r is None or not r["l10_seeds"]:
+                out.append("–")
+                continue
+            ref = paper_percent(task, dataset, method, num_demos)
+            value = _fmt(r["l10_percent_mean"], r["l10_percent_std"])
+            out.append(f"{f'**{value}**' if method == 'mlirl' else value} ({len(r['l10_seeds'])})"
+                       + ("" if ref is None else f" [{ref:.0f}]"))
+        m = by_method.get("mlirl")
+        out += ["–", "–", "–"] if m is None else [
+            _fmt(m["l10_d4rl_mean"], m["l10_d4rl_std"]), _fmt(m["pearson_mean"], m["pearson_std"], 2),
+            "–" if m.get("wall_clock_min") is None else f"{m['wall_clock_min']:.0f}"]
+        lines.append("| " + " | ".join(out) + " |")
+    return lines
+
+
 def results_markdown(rows: list[dict], command: str, budget_rows: list[dict] = (),
                      demo_rows: list[dict] = ()) -> str:
     """The table of ``aggregate`` rows, then the ``compare_at_step`` rows by method and by demos."""
@@ -141,7 +200,13 @@ def results_markdown(rows: list[dict], command: str, budget_rows: list[dict] = (
              "the last checkpoint's policy scored again on fresh seeds (`scripts/evaluate_policy.py`; episodes in "
              "brackets), where that was done. 'gradient steps': SAC updates (ML-IRL, CLARE, oracle, transfer) or "
              "the baseline's gradient steps, per run. 'paper': the published figure, % of the paper's expert "
-             "(`torchrl_mlirl/paper.py`).", "",
+             "(`torchrl_mlirl/paper.py`).", ""]
+    for demos in sorted({r["num_demos"] for r in rows}, reverse=True):
+        lines += [f"## The paper's table, {demos} demo{'s' if demos > 1 else ''}", "",
+                  "L10 % of the demonstrator, mean ± std over seeds (seeds), [the paper's figure, % of its expert]. "
+                  "The paper's ValueDICE and BC learn from the demos alone.", "",
+                  *paper_table(rows, demos), ""]
+    lines += ["## Every run group", "",
              "| task | dataset | method | demos | seeds | gradient steps | **L10 % of demonstrator** (seeds) | "
              "paper % | within-run std % | final return | % (last) | % (last 3) | % (best) | % (final policy, re-scored) | "
              "D4RL-normalised | reward Pearson |",
