@@ -48,6 +48,18 @@ def test_runs_and_writes_summary(parts, tmp_path):
     assert torch.load(tmp_path / "checkpoint.pt", weights_only=True)["state"]["iteration"] == 5
 
 
+def test_logs_the_reward_sac_sees_on_model_rollouts(parts, tmp_path):
+    """``model_reward``: the mean of r_θ − λ·U over the iteration's rollouts, as stored for SAC."""
+    tr = make(parts, tmp_path, num_iters=1)
+    logs = tr.run_iteration()
+    tr.close()
+    stored = tr.model_buffer[: len(tr.model_buffer)]["next"]  # the first iteration's rollouts only
+    assert len(tr.model_buffer) == 64 * 4
+    assert logs["model_reward"] == pytest.approx(float(stored["reward"].mean()), rel=1e-5)
+    lam_u = tr.cfg.penalty_coef * stored["uncertainty", tr.cfg.penalty]
+    assert logs["model_penalty"] == pytest.approx(float(lam_u.mean()), rel=1e-5)  # the buffer keeps U, not λ·U
+
+
 def test_kill_and_resume_continues_exactly(parts, tmp_path):
     ref = make(parts, tmp_path / "ref", seed=3)
     ref.train()

@@ -427,8 +427,11 @@ class MLIRLTrainer:
         updates on mixed minibatches, and (every ``reward_every`` iterations) the reward phase. Returns its logs."""
         cfg, st = self.cfg, self.state
         data = self.collect()
+        # model_reward: the mean per-step reward SAC sees on these rollouts (r_θ − λ·U; the oracle's: r − λ·U). In a
+        # task that terminates, a policy whose reward is below 0 gains by ending its episode: near 0, it swings.
         logs = {"model_done_rate": float(data["next", "done"].float().mean()),
-                "model_penalty": float(data["next", "penalty"].mean())}
+                "model_penalty": float(data["next", "penalty"].mean()),
+                "model_reward": float(data["next", "reward"].mean())}
         # a broken world model (NaN/inf weights, a diverged fit) ends every rollout at once; the model env hides its
         # NaN states, so SAC would train silently on one-step episodes: stop here instead. (The share that ended
         # counts from 200 rollouts on: a tiny test model ends ~80% of 64 at once.)
