@@ -82,13 +82,14 @@ def stale_cells(a, cells) -> list[str]:
     the result records, fields the result does not record (older summaries) and ``NOT_RESULT_FIELDS`` aside.
     A transfer cell whose source ML-IRL run is gone is checked on its ``--set`` values only."""
     from torchrl_mlirl.checkpoint import NOT_RESULT_FIELDS
+    from torchrl_mlirl.config import upgrade_config
 
     out = []
     for cell in cells:
         name, _, result = cell_files(a, cell)
         if not result.exists():
             continue
-        ran = json.loads(result.read_text()).get("config", {})
+        ran = upgrade_config(json.loads(result.read_text()).get("config")) or {}  # under today's field names
         now = cell_config(a, *cell)
         now = json.loads(json.dumps(now if isinstance(now, dict) else dataclasses.asdict(now)))
         diff = [f"{k}: {ran[k]!r} there, {v!r} asked" for k, v in sorted(now.items())

@@ -328,6 +328,14 @@ def test_benchmark_refuses_a_result_made_under_another_config_file(tmp_path):
                                          r"asked\)\n"):
         benchmark.main(args)
     assert not (tmp_path / "runs").exists()  # refused before anything ran
+    # a result written before the renames (dataset, reward_source) is read under today's names: an ML-IRL cell
+    # whose result holds, under the old name, another method's config is refused as well
+    old = {k: v for k, v in load_config("hopper", "medium-expert").to_dict().items() if k not in ("method",
+                                                                                                  "dataset_type")}
+    old.update(dataset="medium-expert", reward_source="fixed", reward_path="/elsewhere/checkpoint.pt")
+    (tmp_path / "results" / "hopper-medium-expert-mlirl-d5-s0.json").write_text(json.dumps({"config": old}))
+    with pytest.raises(SystemExit, match=r"method: 'transfer' there, 'mlirl' asked; reward_path"):
+        benchmark.main(args)
 
 
 def grid_args(tmp_path, hopper_random, methods, backend, extra_set=()):
