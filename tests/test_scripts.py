@@ -100,6 +100,8 @@ def test_quickstart_end_to_end_tiny(tmp_path):
     assert out["demonstrator_return"] == 1000.0  # the controller balances for the whole episode
     assert out["random_return"] < 100
     assert out["sac_updates"] == 5 and out["learned_return"] is not None
+    assert {"l10_return", "l10_percent_of_demonstrator", "l10_window"} <= out.keys()  # the run's score (None here:
+    # one iteration is no full window)
     assert json.loads((tmp_path / "quickstart.json").read_text())["task"] == "InvertedPendulum-v5"
     assert (tmp_path / "curve.png").exists() and (tmp_path / "world_model.pt").exists()
 
