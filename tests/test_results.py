@@ -106,3 +106,19 @@ def test_ablation_table_reads_each_rows_seeds(tmp_path):
     assert "| base | none | 0, 1 | 50,000 | s0: 40.0, s1: 60.0 | 50.0 ± 10.0 | 20.0 | s1: 55.0 (+0.50) | 100, 101 |" in md
     assert h5["seeds"] == [] and "| h5 | h 5 | – |" in md  # not run yet
     assert "--set num_iters=50 horizon=5" in h5["command"]
+
+
+def test_ablation_run_takes_a_subset_of_a_groups_seeds(tmp_path):
+    sys.path.insert(0, str(ROOT / "benchmarks" / "stability"))
+    import ablations
+
+    group = {"about": "a test", "cell": ["--tasks", "hopper"], "seeds": [0, 1, 2], "set": [], "rows": []}
+    row = {"name": "base", "change": "none", "set": []}
+    args = ablations.row_args(group, row, "g", "runs", "experts", seeds=[2])
+    assert args[args.index("--seeds") + 1:args.index("--experts")] == ["2"]
+    args = ablations.row_args(group, row, "g", "runs", "experts")
+    assert args[args.index("--seeds") + 1:args.index("--experts")] == ["0", "1", "2"]
+    spec = tmp_path / "spec.json"
+    spec.write_text(json.dumps({"g": group}))
+    with pytest.raises(SystemExit, match=r"--seeds \[5\] are not seeds of group 'g'"):
+        ablations.main(["--spec", str(spec), "--run", "--seeds", "0", "5", "--out", str(tmp_path / "o")])

@@ -25,9 +25,10 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[1]
 
 
-def row_args(group: dict, row: dict, name: str, runs_dir: str, experts: str) -> list[str]:
-    """The ``scripts/benchmark.py`` arguments of one row."""
-    return [*group["cell"], "--seeds", *map(str, group["seeds"]), "--experts", experts,
+def row_args(group: dict, row: dict, name: str, runs_dir: str, experts: str,
+             seeds: list[int] | None = None) -> list[str]:
+    """The ``scripts/benchmark.py`` arguments of one row (``seeds``: a subset of the group's; default all)."""
+    return [*group["cell"], "--seeds", *map(str, group["seeds"] if seeds is None else seeds), "--experts", experts,
             "--runs-dir", f"{runs_dir}/{name}/{row['name']}", "--results-dir", str(result_dir(name, row)),
             "--results-md", f"{runs_dir}/{name}/{row['name']}/RESULTS.md",
             "--set", *group["set"], *row["set"]]
@@ -107,6 +108,8 @@ def main(argv=None) -> int:
     p.add_argument("--groups", nargs="*", default=None, help="groups to run (default: all)")
     p.add_argument("--rows", nargs="*", default=None, help="rows to run (default: all of each group)")
     p.add_argument("--run", action="store_true", help="run the rows' missing runs first (resumable)")
+    p.add_argument("--seeds", type=int, nargs="*", default=None,
+                   help="with --run: only these of each group's seeds (default: all; others must be the group's)")
     p.add_argument("--workers", type=int, default=2, help="runs at a time within a row")
     p.add_argument("--experts", default="../shared/experts")
     p.add_argument("--runs-dir", default="runs/stability")
@@ -120,9 +123,13 @@ def main(argv=None) -> int:
         for name, group in groups.items():
             if a.groups is not None and name not in a.groups:
                 continue
+            if a.seeds is not None and set(a.seeds) - set(group["seeds"]):
+                raise SystemExit(f"--seeds {sorted(set(a.seeds) - set(group['seeds']))} are not seeds of group "
+                                 f"{name!r}: {group['seeds']}")
             for row in group["rows"]:
                 if a.rows is None or row["name"] in a.rows:
-                    benchmark_main([*row_args(group, row, name, a.runs_dir, a.experts), "--workers", str(a.workers)])
+                    benchmark_main([*row_args(group, row, name, a.runs_dir, a.experts, a.seeds),
+                                    "--workers", str(a.workers)])
     rows, md = table(groups, a.runs_dir, a.experts)
     from torchrl_mlirl.checkpoint import atomic_write_json, atomic_write_text
     from torchrl_mlirl.plotting import plot_seed_bands

@@ -3,9 +3,9 @@ used to build datasets."""
 
 from .bc import BCConfig, BCTrainer
 from .mlirl import MLIRLTrainer
-from .offline import OfflinePolicyTrainer
+from .offline import OfflineConfig, OfflinePolicyTrainer
 from .offline_il import OfflineILConfig, OfflineILTrainer
 from .sac import OnlineSACConfig, OnlineSACTrainer
 
-__all__ = ["BCConfig", "BCTrainer", "MLIRLTrainer", "OfflineILConfig", "OfflineILTrainer", "OfflinePolicyTrainer",
+__all__ = ["BCConfig", "BCTrainer", "MLIRLTrainer", "OfflineConfig", "OfflineILConfig", "OfflineILTrainer", "OfflinePolicyTrainer",
            "OnlineSACConfig", "OnlineSACTrainer"]

@@ -21,7 +21,7 @@ Example (tiny sizes):
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
@@ -30,39 +30,17 @@ from torchrl.objectives import BCLoss
 from ..data.demos import ExpertDemos
 from ..modules import make_sac_actor
 from ..optim import adam
-from .offline import OfflinePolicyTrainer
+from .offline import OfflineConfig, OfflinePolicyTrainer
+
 
 @dataclass
-class BCConfig:
-    task: str = "hopper"
-    """Task name."""
+class BCConfig(OfflineConfig):
     dataset_type: str = "demos"
     """The cell's dataset type, recorded in the summary (BC learns from the demonstrations only)."""
-    seed: int = 0
-    """Seed of torch and the evaluation envs."""
-    num_steps: int = 100_000
-    """Gradient steps."""
-    batch_size: int = 256
-    """Minibatch of expert pairs."""
     lr: float = 1e-4
     """Adam learning rate."""
     weight_decay: float = 0.0
     """Adam (coupled L2) weight decay."""
-    num_cells: tuple[int, ...] = (256, 256, 256)
-    """Hidden widths of the actor (the same actor as ML-IRL's SAC)."""
-    eval_every: int = 5_000
-    """Gradient steps between real-env evaluations (and checkpoints)."""
-    eval_last: int = 10
-    """Also evaluate after each of the final this many iterations of ``protocol.OFFLINE_ITERATION`` (1000)
-    gradient steps: the run's score, L10, is their mean (``torchrl_mlirl.protocol``)."""
-    eval_episodes: int = 10
-    """Deterministic episodes per evaluation."""
-    logger: str = "csv"
-    """``csv``, ``tensorboard``, ``wandb`` or ``""``."""
-    device: str = "cpu"
-    """Where the networks, their data and the updates live (``cpu``, ``cuda``, …); evaluation runs on the CPU."""
-    extra: dict = field(default_factory=dict)
-    """Free-form notes stored with the results."""
 
 
 class BCTrainer(OfflinePolicyTrainer):

@@ -5,7 +5,8 @@ implements ``update() -> TensorDict`` (one gradient step). This base runs ``num_
 evaluates the deterministic actor in the real env every ``eval_every`` steps and after each of the final
 ``eval_last`` iterations of 1000 steps (the same evaluation and L10 score as ML-IRL's, ``torchrl_mlirl.protocol``),
 logs through TorchRL's loggers, checkpoints atomically (``weights_only``-safe), resumes, and writes
-``summary.json`` with the fields every run shares.
+``summary.json`` with the fields every run shares. ``OfflineConfig`` holds the settings every such run has; each
+method's config (``BCConfig``, ``OfflineILConfig``) extends it.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
@@ -37,9 +39,39 @@ from ..protocol import OFFLINE_ITERATION, is_eval_iteration
 from ..tasks import get_task
 
 
+@dataclass
+class OfflineConfig:
+    """The settings every model-free offline baseline run has (``BCConfig`` and ``OfflineILConfig`` extend it)."""
+
+    task: str = "hopper"
+    """Task name."""
+    dataset_type: str = "medium-expert"
+    """The cell's dataset type (recorded in the summary)."""
+    seed: int = 0
+    """Seed of torch, the minibatches and the evaluation envs."""
+    num_steps: int = 100_000
+    """Gradient steps."""
+    batch_size: int = 256
+    """Minibatch size (of each side, expert and policy, where a method has two)."""
+    num_cells: tuple[int, ...] = (256, 256, 256)
+    """Hidden widths of the networks (the actor is the same as ML-IRL's SAC actor)."""
+    eval_every: int = 5_000
+    """Gradient steps between real-env evaluations (and checkpoints)."""
+    eval_last: int = 10
+    """Also evaluate after each of the final this many iterations of ``protocol.OFFLINE_ITERATION`` (1000)
+    gradient steps: the run's score, L10, is their mean (``torchrl_mlirl.protocol``)."""
+    eval_episodes: int = 10
+    """Deterministic episodes per evaluation."""
+    logger: str = "csv"
+    """``csv``, ``tensorboard``, ``wandb`` or ``""``."""
+    device: str = "cpu"
+    """Where the networks, their data and the updates live (``cpu``, ``cuda``, …); evaluation runs on the CPU."""
+    extra: dict = field(default_factory=dict)
+    """Free-form notes stored with the results."""
+
+
 class OfflinePolicyTrainer:
-    """Base of the offline baselines; ``config`` needs ``task``, ``dataset_type``, ``seed``, ``num_steps``,
-    ``eval_every``, ``eval_last``, ``eval_episodes``, ``logger`` and ``device`` (``self.device``: where a subclass builds
+    """Base of the offline baselines; ``config`` is an ``OfflineConfig`` (``self.device``: where a subclass builds
     its networks and buffers); ``method`` names the run in its summary."""
 
     method: str = ""

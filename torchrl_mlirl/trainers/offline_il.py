@@ -26,7 +26,7 @@ Example (tiny sizes):
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
@@ -36,7 +36,7 @@ from ..data.demos import ExpertDemos
 from ..modules import make_qvalue, make_sac_actor
 from ..objectives import IQLearnLoss, ValueDICELoss
 from ..optim import adam
-from .offline import OfflinePolicyTrainer
+from .offline import OfflineConfig, OfflinePolicyTrainer
 
 METHODS = ("iqlearn", "valuedice")
 # (actor, critic) learning rates of each paper: IQ-Learn's offline setting; ValueDICE (Kostrikov et al., 2020)
@@ -45,23 +45,13 @@ _KEYS = ("observation", "action", ("next", "observation"), ("next", "terminated"
 
 
 @dataclass
-class OfflineILConfig:
-    task: str = "hopper"
-    """Task name."""
-    dataset_type: str = "medium-expert"
-    """Dataset type (recorded in the summary)."""
+class OfflineILConfig(OfflineConfig):
     method: str = "iqlearn"
     """``iqlearn`` or ``valuedice``."""
     policy_data: str = "dataset"
     """Where the ``policy`` side (ValueDICE's replay, IQ-Learn's offline pairs) comes from: ``"dataset"``, the
     reward-free dataset; ``"demos"``, the demos themselves (the paper trains ValueDICE so; the run's method is then
     named ``<method>_demos``, and no dataset is read)."""
-    seed: int = 0
-    """Seed of torch, the minibatches and the evaluation envs."""
-    num_steps: int = 100_000
-    """Gradient steps."""
-    batch_size: int = 256
-    """Minibatch size of each side (expert and dataset)."""
     actor_lr: float | None = None
     """Actor learning rate; ``None``: the method's paper value, set on construction (IQ-Learn 3e-5, ValueDICE 1e-5)."""
     critic_lr: float | None = None
@@ -78,21 +68,6 @@ class OfflineILConfig:
     """ValueDICE's weight α of the dataset pairs."""
     grad_penalty_coef: float = 10.0
     """ValueDICE's gradient-penalty coefficient."""
-    num_cells: tuple[int, ...] = (256, 256, 256)
-    """Hidden widths of actor and critic (as ML-IRL's SAC)."""
-    eval_every: int = 5_000
-    """Gradient steps between real-env evaluations (and checkpoints)."""
-    eval_last: int = 10
-    """Also evaluate after each of the final this many iterations of ``protocol.OFFLINE_ITERATION`` (1000)
-    gradient steps: the run's score, L10, is their mean (``torchrl_mlirl.protocol``)."""
-    eval_episodes: int = 10
-    """Deterministic episodes per evaluation."""
-    logger: str = "csv"
-    """``csv``, ``tensorboard``, ``wandb`` or ``""``."""
-    device: str = "cpu"
-    """Where the networks, their data and the updates live (``cpu``, ``cuda``, …); evaluation runs on the CPU."""
-    extra: dict = field(default_factory=dict)
-    """Free-form notes stored with the results."""
 
     def __post_init__(self):
         if self.method not in METHODS:
