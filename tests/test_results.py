@@ -122,3 +122,21 @@ def test_ablation_run_takes_a_subset_of_a_groups_seeds(tmp_path):
     spec.write_text(json.dumps({"g": group}))
     with pytest.raises(SystemExit, match=r"--seeds \[5\] are not seeds of group 'g'"):
         ablations.main(["--spec", str(spec), "--run", "--seeds", "0", "5", "--out", str(tmp_path / "o")])
+
+
+def test_ablation_fit_caches_the_world_model_each_kind_of_method_reads():
+    """``--fit`` pre-fits with the group's method: the oracle's ensemble (it predicts the reward) for an oracle
+    group, the dynamics-only one for ML-IRL / CLARE, nothing for the model-free baselines."""
+    sys.path.insert(0, str(ROOT / "benchmarks" / "stability"))
+    import ablations
+
+    row = {"name": "r", "change": "", "set": ["horizon=5"]}
+    group = {"cell": ["--tasks", "hopper", "walker2d", "--datasets", "medium-expert", "--methods", "mlirl", "clare",
+                      "oracle", "bc", "--demos", "5"], "seeds": [0], "set": ["num_members=7"], "rows": [row]}
+    cmds = ablations.fit_args(group, row, threads=2)
+    assert [(c[1], c[5]) for c in cmds] == [("hopper", "mlirl"), ("hopper", "oracle"), ("walker2d", "mlirl"),
+                                            ("walker2d", "oracle")]
+    assert cmds[0] == ["--task", "hopper", "--dataset-type", "medium-expert", "--method", "mlirl", "--fit-only",
+                       "--threads", "2", "--set", "num_members=7", "horizon=5"]
+    assert ablations.fit_args({**group, "cell": ["--tasks", "hopper", "--datasets", "medium", "--methods", "bc"]},
+                              row, 2) == []

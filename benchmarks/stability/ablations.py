@@ -9,6 +9,7 @@ change, the cell, the seeds, the budget, L10 as % of the demonstrator per seed a
 10 evaluations within each run (how much the policy swings), the wall-clock, and the command that reproduces it;
 ``STABILITY_<group>.png`` shows the rows' learning curves, mean ± std over seeds.
 
+    python benchmarks/stability/ablations.py --fit --groups hopper-mlirl --threads 2   # the shared world model first
     python benchmarks/stability/ablations.py --run --groups hopper-oracle --experts ../shared/experts
     python benchmarks/stability/ablations.py            # the table only, from the result files
 """
@@ -18,11 +19,14 @@ from __future__ import annotations
 import argparse
 import json
 import shlex
+import subprocess
 import sys
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[1]
+NO_WORLD_MODEL = ("bc", "iqlearn", "valuedice", "valuedice_demos")
+"""Methods whose runs read no world model (nothing for ``--fit`` to fit)."""
 
 
 def row_args(group: dict, row: dict, name: str, runs_dir: str, experts: str,
@@ -32,6 +36,18 @@ def row_args(group: dict, row: dict, name: str, runs_dir: str, experts: str,
             "--runs-dir", f"{runs_dir}/{name}/{row['name']}", "--results-dir", str(result_dir(name, row)),
             "--results-md", f"{runs_dir}/{name}/{row['name']}/RESULTS.md",
             "--set", *group["set"], *row["set"]]
+
+
+def fit_args(group: dict, row: dict, threads: int) -> list[list[str]]:
+    """The ``scripts/train_mlirl.py --fit-only`` arguments that cache the world model(s) a row's runs read: one per
+    task, dataset type and kind of ensemble (the oracle's predicts the reward, every other method's does not)."""
+    p = argparse.ArgumentParser(add_help=False)
+    for flag in ("--tasks", "--datasets", "--methods"):
+        p.add_argument(flag, nargs="+", default=[])
+    cell, _ = p.parse_known_args(group["cell"])
+    kinds = sorted({"oracle" if m == "oracle" else "mlirl" for m in cell.methods if m not in NO_WORLD_MODEL})
+    return [["--task", t, "--dataset-type", d, "--method", m, "--fit-only", "--threads", str(threads),
+             "--set", *group["set"], *row["set"]] for t in cell.tasks for d in cell.datasets for m in kinds]
 
 
 def result_dir(name: str, row: dict, root: Path = HERE.relative_to(ROOT) / "results") -> Path:
@@ -107,6 +123,9 @@ def main(argv=None) -> int:
     p.add_argument("--spec", default=str(HERE / "ablations.json"))
     p.add_argument("--groups", nargs="*", default=None, help="groups to run (default: all)")
     p.add_argument("--rows", nargs="*", default=None, help="rows to run (default: all of each group)")
+    p.add_argument("--fit", action="store_true",
+                   help="first fit the world models the rows read (on --threads threads; cached, resumable)")
+    p.add_argument("--threads", type=int, default=2, help="threads of the --fit")
     p.add_argument("--run", action="store_true", help="run the rows' missing runs first (resumable)")
     p.add_argument("--seeds", type=int, nargs="*", default=None,
                    help="with --run: only these of each group's seeds (default: all; others must be the group's)")
@@ -116,20 +135,25 @@ def main(argv=None) -> int:
     p.add_argument("--out", default=str(HERE / "STABILITY"), help="writes <out>.md and <out>.json")
     a = p.parse_args(argv)
     groups = json.loads(Path(a.spec).read_text())
+    chosen = {name: [row for row in group["rows"] if a.rows is None or row["name"] in a.rows]
+              for name, group in groups.items() if a.groups is None or name in a.groups}
+    if a.fit:
+        for name, rows in chosen.items():
+            # rows that leave the world model alone give the same model: the later fits find it cached
+            for args in dict.fromkeys(tuple(x) for row in rows for x in fit_args(groups[name], row, a.threads)):
+                subprocess.run([sys.executable, str(ROOT / "scripts" / "train_mlirl.py"), *args], cwd=ROOT, check=True)
     if a.run:
         sys.path.insert(0, str(ROOT / "scripts"))
         from benchmark import main as benchmark_main
 
-        for name, group in groups.items():
-            if a.groups is not None and name not in a.groups:
-                continue
+        for name, rows in chosen.items():
+            group = groups[name]
             if a.seeds is not None and set(a.seeds) - set(group["seeds"]):
                 raise SystemExit(f"--seeds {sorted(set(a.seeds) - set(group['seeds']))} are not seeds of group "
                                  f"{name!r}: {group['seeds']}")
-            for row in group["rows"]:
-                if a.rows is None or row["name"] in a.rows:
-                    benchmark_main([*row_args(group, row, name, a.runs_dir, a.experts, a.seeds),
-                                    "--workers", str(a.workers)])
+            for row in rows:
+                benchmark_main([*row_args(group, row, name, a.runs_dir, a.experts, a.seeds),
+                                "--workers", str(a.workers)])
     rows, md = table(groups, a.runs_dir, a.experts)
     from torchrl_mlirl.checkpoint import atomic_write_json, atomic_write_text
     from torchrl_mlirl.plotting import plot_seed_bands

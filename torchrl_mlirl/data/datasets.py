@@ -47,7 +47,6 @@ OBS, ACT = "observation", "action"
 NEXT_OBS, REWARD = ("next", "observation"), ("next", "reward")
 TERMINATED, TRUNCATED, DONE = ("next", "terminated"), ("next", "truncated"), ("next", "done")
 REQUIRED_KEYS = (OBS, ACT, NEXT_OBS, TERMINATED)
-CANONICAL_KEYS = (OBS, ACT, NEXT_OBS, REWARD, TERMINATED, TRUNCATED, DONE, "episode")
 ACTION_TOLERANCE = 1e-4
 """How far (float round-off) actions may stray outside ``[-1, 1]`` in :func:`validate_transitions`."""
 
