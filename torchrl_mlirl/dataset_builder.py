@@ -60,6 +60,7 @@ from .data.build import (
 )
 from .data.datasets import episode_ids
 from .data.experts import load_expert
+from .modules.actor_critic import load_sac_actor
 from .tasks import get_task
 from .trainers.sac import OnlineSACConfig, OnlineSACTrainer
 
@@ -184,7 +185,7 @@ def build_task(
                                      "seed": DATASET_SEED_BASE + _SEED_OFFSETS["sac"] + cfg.seed * 100_000})
         sac_dir = root / "sac"
         if policy_file is not None and not (sac_dir / "medium_policy.pt").exists():
-            _check_medium_policy(policy_file, spec, sac_cfg.num_cells)
+            load_sac_actor(policy_file, spec.obs_dim, spec.act_dim, sac_cfg.num_cells, spec.env_id)
             sac_dir.mkdir(parents=True, exist_ok=True)
             shutil.copyfile(policy_file, sac_dir / "medium_policy.pt")
             record = (_read_json(policy_file.parent / f"{spec.name}.json") or {}).get("medium_policy", {})
@@ -225,7 +226,8 @@ def build_task(
                 manifest["datasets"]["medium-replay"] = info
             save_manifest()
         if "medium" in need and not dataset_exists(root / "medium"):
-            actor = _check_medium_policy(sac_dir / "medium_policy.pt", spec, sac_cfg.num_cells)
+            actor = load_sac_actor(sac_dir / "medium_policy.pt", spec.obs_dim, spec.act_dim, sac_cfg.num_cells,
+                                   spec.env_id)
             rollout_stage("medium", torch_policy_fn(actor, True), cfg.medium_size, {"policy": "SAC medium (stochastic)"})
 
     if "medium-expert" in need and not dataset_exists(root / "medium-expert"):
@@ -277,19 +279,6 @@ def medium_policy_file(path: str | os.PathLike, task: str) -> Path:
         raise FileNotFoundError(f"no medium policy for {task!r} at {file} (an earlier build writes "
                                 f"<manifest-dir>/{task}_medium_policy.pt)")
     return file
-
-
-def _check_medium_policy(path: Path, spec, num_cells) -> torch.nn.Module:
-    """The SAC actor of ``spec`` with the weights of ``path``; a clear error if they belong to another task/size."""
-    from .modules.actor_critic import make_sac_actor
-
-    actor = make_sac_actor(spec.obs_dim, spec.act_dim, num_cells)
-    try:
-        actor.load_state_dict(torch.load(path, weights_only=True))
-    except RuntimeError as e:
-        raise ValueError(f"{path} does not fit the SAC actor of {spec.env_id} (obs {spec.obs_dim}, act "
-                         f"{spec.act_dim}, hidden {tuple(num_cells)}): {e}") from None
-    return actor
 
 
 def _episodes_from(td: TensorDict, max_episode_steps: int = 1000) -> list[dict]:

@@ -1,6 +1,6 @@
 """Networks: the dynamics ensemble, the learned reward, the termination predictor and the SAC actor/critics."""
 
-from .actor_critic import make_qvalue, make_sac_actor
+from .actor_critic import load_sac_actor, make_qvalue, make_sac_actor
 from .ensemble import BatchedLinear, GaussianEnsemble
 from .ensemble_fit import FitConfig, FitReport, fit_ensemble
 from .reward import RewardMLP, make_reward_model
@@ -13,5 +13,5 @@ from .termination import (
 )
 
 __all__ = ["BatchedLinear", "FitConfig", "FitReport", "GaussianEnsemble", "RewardMLP", "TerminationFitConfig",
-           "TerminationPredictor", "TerminationReport", "fit_ensemble", "make_qvalue", "make_reward_model",
+           "TerminationPredictor", "TerminationReport", "fit_ensemble", "load_sac_actor", "make_qvalue", "make_reward_model",
            "make_sac_actor", "predictor_path", "resolve_termination"]

@@ -67,6 +67,19 @@ def make_sac_actor(
     )
 
 
+def load_sac_actor(path, obs_dim: int, act_dim: int, num_cells: Sequence[int], name: str = "the task"
+                   ) -> ProbabilisticActor:
+    """A :func:`make_sac_actor` with the ``state_dict`` saved at ``path`` (read with ``weights_only=True``); a
+    clear error, naming ``name`` (e.g. the env id), if the weights belong to other sizes."""
+    actor = make_sac_actor(obs_dim, act_dim, num_cells)
+    try:
+        actor.load_state_dict(torch.load(path, weights_only=True))
+    except RuntimeError as e:
+        raise ValueError(f"{path} does not fit the SAC actor of {name} (obs {obs_dim}, act {act_dim}, hidden "
+                         f"{tuple(num_cells)}): {e}") from None
+    return actor
+
+
 def make_qvalue(
     obs_dim: int,
     act_dim: int,

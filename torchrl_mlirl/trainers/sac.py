@@ -136,6 +136,10 @@ class OnlineSACConfig:
     medium datasets at 128% and 139% of it: hopper's return can jump from 950 to 1300 within 3k steps."""
     confirm_episodes: int = 50
     """Episodes of the confirmation evaluation (``0``: stop on the evaluation itself)."""
+    snapshots: bool = False
+    """Also save the actor's ``state_dict`` at every evaluation, as ``workdir/snapshots/actor_<frames>.pt``
+    (``snapshot_path``): a policy of a given level can then be picked from the run afterwards (the medium
+    policy of ``torchrl_mlirl.demonstrator_data``)."""
     seed: int = 0
     """Seed of torch, the env and the buffer sampling."""
     num_threads: int | None = None
@@ -296,6 +300,8 @@ class OnlineSACTrainer:
                                 st["frames"])
                     st["wall_clock_s"] += time.perf_counter() - t0
                     t0 = time.perf_counter()
+                    if cfg.snapshots:
+                        atomic_save(self.actor.state_dict(), self.snapshot_path(st["frames"]))
                     self._save()
                     if st["reached_target"]:
                         break
@@ -305,6 +311,10 @@ class OnlineSACTrainer:
         st["wall_clock_s"] += time.perf_counter() - t0
         self._save()
         return st
+
+    def snapshot_path(self, frames: int) -> Path:
+        """Where ``snapshots=True`` keeps the actor evaluated at ``frames`` environment steps."""
+        return self.workdir / "snapshots" / f"actor_{frames:09d}.pt"
 
     def transitions(self) -> TensorDict:
         """All transitions collected so far (``[N]``, TED keys), in collection order."""
