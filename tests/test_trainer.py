@@ -173,7 +173,7 @@ def test_critic_layer_norm_and_more_critics(parts, tmp_path):
     again = make(parts, tmp_path, critic_layer_norm=True, num_qvalue_nets=4, num_iters=1)
     assert all(torch.equal(a, b) for a, b in zip(params(tr), params(again)))
     with pytest.raises(ValueError, match="critic_layer_norm: True there, False now"):
-        make(parts, tmp_path, num_qvalue_nets=4, num_iters=1)
+        make(parts, tmp_path, critic_layer_norm=False, num_qvalue_nets=4, num_iters=1)
 
 
 def test_actor_ema_is_the_evaluated_policy(parts, tmp_path):
