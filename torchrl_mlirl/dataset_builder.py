@@ -65,7 +65,8 @@ from .tasks import get_task
 from .trainers.sac import OnlineSACConfig, OnlineSACTrainer
 
 DATASET_TYPES = ("random", "expert", "medium-replay", "medium", "medium-expert")
-_SEED_OFFSETS = {"expert": 0, "medium": 1_000_000, "random": 2_000_000, "sac": 3_000_000}
+SEED_OFFSETS = {"expert": 0, "medium": 1_000_000, "random": 2_000_000, "sac": 3_000_000}
+"""Env-seed offset of each stage's episodes (and of the SAC run), above ``DATASET_SEED_BASE``."""
 
 
 @dataclass
@@ -151,7 +152,7 @@ def build_task(
         if dataset_exists(root / name):
             return
         t0 = time.perf_counter()
-        seed = DATASET_SEED_BASE + _SEED_OFFSETS[name] + cfg.seed * 100_000
+        seed = DATASET_SEED_BASE + SEED_OFFSETS[name] + cfg.seed * 100_000
         torch.manual_seed(seed)  # stochastic policies sample from torch's RNG: same seed, same data
         td, eps = collect_transitions(spec.env_id, act, size, seed, desc=f"{spec.name} {name}")
         info = {"task": spec.name, "dataset": name, "size": size, "env_seed_start": seed,
@@ -182,7 +183,7 @@ def build_task(
         expert_ret = manifest["datasets"]["expert"]["return_mean"]
         target = cfg.target_return if cfg.target_return is not None else cfg.target_fraction * expert_ret
         sac_cfg = OnlineSACConfig(**{**asdict(cfg.sac), "target_return": target, "total_frames": cfg.sac_total_frames,
-                                     "seed": DATASET_SEED_BASE + _SEED_OFFSETS["sac"] + cfg.seed * 100_000})
+                                     "seed": DATASET_SEED_BASE + SEED_OFFSETS["sac"] + cfg.seed * 100_000})
         sac_dir = root / "sac"
         if policy_file is not None and not (sac_dir / "medium_policy.pt").exists():
             load_sac_actor(policy_file, spec.obs_dim, spec.act_dim, sac_cfg.num_cells, spec.env_id)
@@ -219,7 +220,7 @@ def build_task(
             if not dataset_exists(root / "medium-replay"):
                 td = trainer.transitions()
                 td["episode"] = episode_ids(td["next", "done"])
-                eps = _episodes_from(td)
+                eps = episodes_from(td)
                 info = {"task": spec.name, "dataset": "medium-replay", "size": td.shape[0],
                         "policy": "SAC replay buffer", **episode_stats(eps)}
                 write_dataset(td, root / "medium-replay", {**info, "episodes": eps})
@@ -233,7 +234,7 @@ def build_task(
     if "medium-expert" in need and not dataset_exists(root / "medium-expert"):
         t0 = time.perf_counter()
         td = concat_datasets([read_dataset(root / "medium"), read_dataset(root / "expert")])
-        eps = _episodes_from(td)
+        eps = episodes_from(td)
         info = {"task": spec.name, "dataset": "medium-expert", "size": td.shape[0], "policy": "medium ∪ expert",
                 **episode_stats(eps)}
         finish_stage("medium-expert", td, info, eps, t0)
@@ -281,7 +282,7 @@ def medium_policy_file(path: str | os.PathLike, task: str) -> Path:
     return file
 
 
-def _episodes_from(td: TensorDict, max_episode_steps: int = 1000) -> list[dict]:
+def episodes_from(td: TensorDict, max_episode_steps: int = 1000) -> list[dict]:
     """Per-episode records of a dataset; an episode is complete if it terminated or hit the time limit."""
     ep = td["episode"]
     rew = td["next", "reward"].reshape(-1)

@@ -56,12 +56,10 @@ from .data.build import (
 )
 from .data.datasets import episode_ids
 from .data.demos import DEMO_SEED_LIMIT
+from .dataset_builder import SEED_OFFSETS, episodes_from
 from .modules.actor_critic import load_sac_actor
 from .tasks import get_task
 from .trainers.sac import OnlineSACConfig, OnlineSACTrainer
-
-_SEED_OFFSETS = {"expert": 0, "medium": 1_000_000, "sac": 3_000_000}
-
 
 @dataclass
 class DemonstratorDataConfig:
@@ -80,18 +78,6 @@ class DemonstratorDataConfig:
     """Base seed of the SAC run and of every episode's env seed."""
     sac: OnlineSACConfig = field(default_factory=lambda: OnlineSACConfig(eval_every_near_target=None))
     """The SAC run's settings (its ``total_frames``, ``target_return``, ``snapshots`` and ``seed`` are set here)."""
-
-
-def _episode_returns(td) -> torch.Tensor:
-    """The return of each episode of ``td`` (``[num_episodes]``, by its ``episode`` ids 0…n−1)."""
-    n = int(td["episode"].max()) + 1
-    return torch.zeros(n).index_add_(0, td["episode"], td["next", "reward"].reshape(-1))
-
-
-def _returns(td) -> dict:
-    """Episode count and mean return of a dataset (every episode, those cut at the data's end included)."""
-    r = _episode_returns(td)
-    return {"num_episodes": r.numel(), "return_mean": float(r.mean())}
 
 
 def build_demonstrator_data(task: str, out: str | os.PathLike, config: DemonstratorDataConfig | None = None
@@ -117,7 +103,7 @@ def build_demonstrator_data(task: str, out: str | os.PathLike, config: Demonstra
     t0 = time.perf_counter()
     sac_cfg = OnlineSACConfig(**{**asdict(cfg.sac), "total_frames": cfg.sac_frames, "target_return": None,
                                  "snapshots": True,
-                                 "seed": DATASET_SEED_BASE + _SEED_OFFSETS["sac"] + cfg.seed * 100_000})
+                                 "seed": DATASET_SEED_BASE + SEED_OFFSETS["sac"] + cfg.seed * 100_000})
     trainer = OnlineSACTrainer(spec.name, sac_cfg, out / "sac")
     st = trainer.train()
     if st["frames"] < cfg.sac_frames:
@@ -133,11 +119,14 @@ def build_demonstrator_data(task: str, out: str | os.PathLike, config: Demonstra
     def actor(path: Path) -> torch.nn.Module:
         return load_sac_actor(path, spec.obs_dim, spec.act_dim, sac_cfg.num_cells, spec.env_id)
 
+    def stats(td) -> dict:  # episodes cut by the data's end count as incomplete
+        return episode_stats(episodes_from(td, spec.max_episode_steps or 10**9))
+
     def rollout(name: str, policy: torch.nn.Module, size: int, extra: dict) -> None:
         if dataset_exists(out / name):
             return
         t = time.perf_counter()
-        seed = DATASET_SEED_BASE + _SEED_OFFSETS[name] + cfg.seed * 100_000
+        seed = DATASET_SEED_BASE + SEED_OFFSETS[name] + cfg.seed * 100_000
         torch.manual_seed(seed)  # the stochastic policy samples from torch's RNG: same seed, same data
         td, eps = collect_transitions(spec.env_id, torch_policy_fn(policy, True), size, seed,
                                       desc=f"{spec.name} {name}")
@@ -171,7 +160,7 @@ def build_demonstrator_data(task: str, out: str | os.PathLike, config: Demonstra
         td = trainer.transitions()[: medium_eval["frames"]].clone()
         td["episode"] = episode_ids(td["next", "done"])
         info = {"task": spec.name, "dataset": "medium-replay", "size": td.shape[0],
-                "policy": f"the SAC run's replay buffer, its first {medium_eval['frames']} steps", **_returns(td)}
+                "policy": f"the SAC run's replay buffer, its first {medium_eval['frames']} steps", **stats(td)}
         write_dataset(td, out / "medium-replay", info)
         report["datasets"]["medium-replay"] = info
         save()
@@ -179,7 +168,7 @@ def build_demonstrator_data(task: str, out: str | os.PathLike, config: Demonstra
     if not dataset_exists(out / "medium-expert"):
         td = concat_datasets([read_dataset(out / "medium"), read_dataset(out / "expert")])
         info = {"task": spec.name, "dataset": "medium-expert", "size": td.shape[0], "policy": "medium ∪ expert",
-                **_returns(td)}
+                **stats(td)}
         write_dataset(td, out / "medium-expert", info)
         report["datasets"]["medium-expert"] = info
         save()
@@ -188,7 +177,8 @@ def build_demonstrator_data(task: str, out: str | os.PathLike, config: Demonstra
         demos = concat_datasets([collect_episode(spec.env_id, torch_policy_fn(demonstrator, False), s)
                                  for s in demo_seeds])
         info = {"task": spec.name, "kind": "demos", "policy": "demonstrator (deterministic)", "seeds": demo_seeds,
-                "returns": _episode_returns(demos).tolist(), "lengths": torch.bincount(demos["episode"]).tolist()}
+                "returns": [e["return"] for e in episodes_from(demos)],
+                "lengths": [e["length"] for e in episodes_from(demos)]}
         write_dataset(demos, out / "demos", info)
         report["demos"] = info
         save()
