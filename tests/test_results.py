@@ -32,7 +32,7 @@ def test_aggregate_means_over_seeds():
                 "config": {"reward_path": "/runs/hopper-medium-expert-mlirl-d5-s0/checkpoint.pt"}}
     (row,) = aggregate([transfer])
     assert row["reward_from"] == ["hopper-medium-expert-mlirl-d5-s0"]
-    assert "r_θ of `hopper-medium-expert-mlirl-d5-s0`" in results_markdown([row], "cmd")
+    assert "| hopper | medium | 5 | – | – | – | `hopper-medium-expert-mlirl-d5-s0` |" in results_markdown([row], "cmd")
 
 
 def test_script_writes_table_and_charts(tmp_path):
@@ -41,7 +41,9 @@ def test_script_writes_table_and_charts(tmp_path):
 
     res = tmp_path / "results"
     res.mkdir()
-    scored = {**run("hopper", "mlirl", 0, 800, 900), "l10_percent_of_demonstrator": 75.0, "l10_within_std": 50.0}
+    scored = {**run("hopper", "mlirl", 0, 800, 900), "l10_percent_of_demonstrator": 75.0, "l10_within_std": 50.0,
+              "reward_pearson": 0.6, "reward_spearman_expert": 0.5, "reward_spearman_dataset": 0.25,
+              "curve": [{"sac_updates": 100_000, "percent_of_demonstrator": 80.0, "reward_pearson_dataset": 0.4}]}
     for i, r in enumerate([scored, run("walker2d", "bc", 0, 300, 400)]):
         (res / f"r{i}.json").write_text(json.dumps(r))
     (res / "quickstart.json").write_text(json.dumps({"task": "InvertedPendulum-v5"}))  # not a run summary
@@ -58,6 +60,11 @@ def test_script_writes_table_and_charts(tmp_path):
     assert "## The paper's table, 5 demos" in md
     assert "| hopper | medium-expert | 95 | **75.0 ± 0.0** (1) [95] | – | – | – | – | – | – | " in md
     assert "| walker2d | medium-expert | 78 | – | – | – | – | – | – | – | – | – | – |" in md
+    # reward recovery: the runs that have correlations (BC has none); a field the summary lacks is read from its
+    # final evaluation
+    recovery = md.split("## Reward recovery")[1]
+    assert "| hopper | medium-expert | mlirl | 5 | 0 | 0.60 ± 0.00 | 0.50 ± 0.00 | 0.40 ± 0.00 | 0.25 ± 0.00 |" in recovery
+    assert "| bc |" not in recovery
     plots = tmp_path / "plots"  # beside RESULTS.md
     assert (plots / "bars_hopper.png").exists() and (plots / "bars_walker2d.png").exists()
     assert (plots / "curves_hopper-medium-expert-d5.png").exists()  # learning curves, a band over seeds

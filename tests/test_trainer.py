@@ -44,6 +44,9 @@ def test_runs_and_writes_summary(parts, tmp_path):
     assert on_disk["method"] == "mlirl" and on_disk["num_demos"] == 3
     assert on_disk["percent_of_demonstrator"] == pytest.approx(100 * s["final_return"] / s["demonstrator_return"])
     assert -1 <= on_disk["reward_pearson"] <= 1
+    final = tr.state["history"][-1]  # reward recovery: the final evaluation's correlations
+    for k in ("reward_spearman_expert", "reward_pearson_dataset", "reward_spearman_dataset"):
+        assert on_disk[k] == final[k], k
     assert (tmp_path / "mlirl" / "scalars" / "loss_qvalue.csv").exists()
     assert torch.load(tmp_path / "checkpoint.pt", weights_only=True)["state"]["iteration"] == 5
 
@@ -95,9 +98,13 @@ def test_true_dataset_reward_never_reaches_sac(parts, tmp_path):
 
 
 def test_reward_phase_from_buffer_and_trajectory_estimator(parts, tmp_path):
-    tr = make(parts, tmp_path, reward_agent_source="buffer", num_iters=1)
+    tr = make(parts, tmp_path, reward_agent_source="buffer", reward_estimator="mean", num_iters=1)
     tr.train()
     tr.close()
+    with pytest.raises(ValueError, match="reward_agent_source='rollouts' or reward_estimator='mean'"):
+        make(parts, tmp_path / "x", reward_agent_source="buffer", reward_estimator="trajectory")
+    with pytest.raises(ValueError, match="unknown reward_agent_source 'replay'"):
+        make(parts, tmp_path / "y", reward_agent_source="replay")
     tr = make(parts, tmp_path / "traj", reward_estimator="trajectory", num_iters=1)
     agent = tr.agent_batch()
     assert agent.shape[0] == 6 and agent.shape[1] <= 30 and agent["mask"][:, 0].all()

@@ -133,7 +133,7 @@ class MLIRLConfig:
     """Discount of the trajectory estimator."""
     reward_agent_source: str = "rollouts"
     """``"rollouts"``: model rollouts of the current policy from the demos' initial states (the paper);
-    ``"buffer"``: a sample of the model buffer."""
+    ``"buffer"``: a sample of the model buffer (unordered transitions: the ``"mean"`` estimator only)."""
     reward_rollouts_per_demo: int = 10
     """Model rollouts started from each demo's initial state in a reward phase."""
     reward_horizon: int = 1000

@@ -26,6 +26,11 @@ from .paper import paper_percent
 from .protocol import steps_of
 
 KEY = ("task", "dataset", "method", "num_demos")
+RECOVERY = (("pearson", "reward_pearson"), ("spearman_expert", "reward_spearman_expert"),
+            ("pearson_dataset", "reward_pearson_dataset"), ("spearman_dataset", "reward_spearman_dataset"))
+"""Reward recovery (``aggregate`` name, summary field): r_θ against the true reward at a run's final evaluation, on
+held-out expert transitions (``reward_pearson``: on dataset transitions for a run without held-out expert ones) and
+on dataset transitions."""
 
 
 def load_summaries(folder: str | Path) -> list[dict]:
@@ -33,11 +38,15 @@ def load_summaries(folder: str | Path) -> list[dict]:
 
     A summary ``<cell>.json`` with a ``<cell>.eval.json`` beside it (``scripts/evaluate_policy.py --out``: the final
     policy re-scored on fresh seeds, usually with more episodes) gets its mean return and episode count as
-    ``rescored_return`` and ``rescored_episodes``."""
+    ``rescored_return`` and ``rescored_episodes``. A reward-recovery field (``RECOVERY``) a summary lacks is read
+    from its final evaluation (the last point of its ``curve``), where it was logged."""
     out = []
     for f in sorted(Path(folder).glob("*.json")):
         d = json.loads(f.read_text())
         if all(k in d for k in (*KEY, "seed", "final_return")):
+            final = (d.get("curve") or [{}])[-1]  # older summaries lack a recovery field their final evaluation has
+            for _, field in RECOVERY[1:]:
+                d.setdefault(field, final.get(field))
             rescored = f.with_suffix(".eval.json")
             if rescored.exists():
                 e = json.loads(rescored.read_text())
@@ -64,8 +73,8 @@ def aggregate(summaries: list[dict]) -> list[dict]:
         row["num_seeds"] = len(runs)
         row["seeds"] = sorted(r["seed"] for r in runs)
         for name, field in (("final", "final_return"), ("best", "best_return"), ("percent", "percent_of_demonstrator"),
-                            ("d4rl", "d4rl_normalized"), ("pearson", "reward_pearson"),
-                            ("l10_percent", "l10_percent_of_demonstrator")):
+                            ("d4rl", "d4rl_normalized"),
+                            ("l10_percent", "l10_percent_of_demonstrator"), *RECOVERY):
             row[f"{name}_mean"], row[f"{name}_std"] = _stat([r.get(field) for r in runs])
         for name, field in (("best_percent_mean", "best_return"), ("last3_percent_mean", "last_k_mean"),
                             ("rescored_percent_mean", "rescored_return")):
@@ -185,6 +194,70 @@ def paper_table(rows: list[dict], num_demos: int) -> list[str]:
     return lines
 
 
+def transfer_table(rows: list[dict]) -> list[str]:
+    """The reward-transfer table (the paper's Fig. 4): per transfer cell, its L10 next to ML-IRL's and the oracle's
+    on the same data (task, dataset, demos), % of the demonstrator, mean ± std over seeds (seeds), and the ML-IRL
+    runs whose frozen r_θ labelled the data. No transfer cell: no lines.
+
+    >>> def row(method, l10, **kw):
+    ...     return {"task": "hopper", "dataset": "medium-replay", "method": method, "num_demos": 5, "l10_seeds": [0],
+    ...             "l10_percent_mean": l10, "l10_percent_std": 0.0, "reward_from": [], **kw}
+    >>> transfer_table([row("transfer", 90.0, reward_from=["hopper-medium-expert-mlirl-d5-s0"]),
+    ...                 row("oracle", 80.0)])[-1]
+    '| hopper | medium-replay | 5 | **90.0 ± 0.0** (1) | – | 80.0 ± 0.0 (1) | `hopper-medium-expert-mlirl-d5-s0` |'
+    """
+    cells = defaultdict(dict)
+    for r in rows:
+        cells[(r["task"], r["dataset"], r["num_demos"])][r["method"]] = r
+    sub = [(key, by) for key, by in sorted(cells.items()) if "transfer" in by]
+    if not sub:
+        return []
+
+    def l10(r, bold=False):
+        if r is None or not r["l10_seeds"]:
+            return "–"
+        value = _fmt(r["l10_percent_mean"], r["l10_percent_std"])
+        return f"{f'**{value}**' if bold else value} ({len(r['l10_seeds'])})"
+
+    lines = ["", "## Reward transfer", "",
+             "The paper's Fig. 4: the same model-based SAC with the penalty on the row's dataset, its reward the frozen "
+             "r_θ of ML-IRL runs on another dataset (the true reward is not used), next to ML-IRL learning its reward "
+             "on this dataset and the oracle (true reward). L10 % of the demonstrator, mean ± std over seeds (seeds).",
+             "", "| task | dataset | demos | transfer | ML-IRL | oracle (true reward) | r_θ from |", "|" + "---|" * 7]
+    for (task, dataset, demos), by in sub:
+        t = by["transfer"]
+        lines.append(f"| {task} | {dataset} | {demos} | {l10(t, bold=True)} | {l10(by.get('mlirl'))} | "
+                     f"{l10(by.get('oracle'))} | {', '.join(f'`{x}`' for x in t['reward_from']) or '–'} |")
+    return lines
+
+
+def recovery_table(rows: list[dict]) -> list[str]:
+    """Reward recovery per cell of a method that learns or reuses r_θ: Pearson and Spearman of r_θ against the true
+    reward at the final evaluation, on held-out expert transitions and on dataset transitions, mean ± std over
+    seeds (the seeds that have each). Cells with none of the four: left out; no such cell: no lines.
+
+    >>> row = {"task": "hopper", "dataset": "medium", "method": "mlirl", "num_demos": 5, "seeds": [0, 1],
+    ...        "pearson_mean": 0.5, "pearson_std": 0.1, "spearman_expert_mean": 0.4,
+    ...        "spearman_expert_std": 0.0, "pearson_dataset_mean": None, "pearson_dataset_std": None,
+    ...        "spearman_dataset_mean": 0.3, "spearman_dataset_std": 0.2}
+    >>> recovery_table([row])[-1]
+    '| hopper | medium | mlirl | 5 | 0, 1 | 0.50 ± 0.10 | 0.40 ± 0.00 | – | 0.30 ± 0.20 |'
+    """
+    sub = [r for r in rows if any(r.get(f"{name}_mean") is not None for name, _ in RECOVERY)]
+    if not sub:
+        return []
+    lines = ["", "## Reward recovery", "",
+             "r_θ against the true reward at each run's final evaluation (never used in training), mean ± std over "
+             "seeds: on held-out expert transitions (the demonstrator's, not the demos) and on dataset transitions.",
+             "", "| task | dataset | method | demos | seeds | Pearson (expert) | Spearman (expert) | Pearson (dataset) | "
+             "Spearman (dataset) |", "|" + "---|" * 9]
+    for r in sub:
+        stats = " | ".join(_fmt(r[f"{name}_mean"], r[f"{name}_std"], 2) for name, _ in RECOVERY)
+        lines.append(f"| {r['task']} | {r['dataset']} | {r['method']} | {r['num_demos']} | "
+                     f"{', '.join(map(str, r['seeds']))} | {stats} |")
+    return lines
+
+
 def results_markdown(rows: list[dict], command: str, budget_rows: list[dict] = (),
                      demo_rows: list[dict] = ()) -> str:
     """The table of ``aggregate`` rows, then the ``compare_at_step`` rows by method and by demos."""
@@ -228,12 +301,7 @@ def results_markdown(rows: list[dict], command: str, budget_rows: list[dict] = (
                      f"{_fmt(r['final_mean'], r['final_std'])} | "
                      f"{_fmt(r['percent_mean'], r['percent_std'])} | {last3} | {best} | {rescored} | "
                      f"{_fmt(r['d4rl_mean'], r['d4rl_std'])} | {_fmt(r['pearson_mean'], r['pearson_std'], 2)} |")
-    sources = [r for r in rows if r["reward_from"]]
-    if sources:
-        lines += ["", "Reward transfer (paper Fig. 4): model-based SAC with the penalty on the dataset of the row, its "
-                  "reward the frozen r_θ of an ML-IRL run on another dataset; the true reward is not used, and the "
-                  "reward Pearson is that r_θ's on held-out expert transitions.", ""]
-        lines += [f"- {r['task']} {r['dataset']} transfer: r_θ of `{'`, `'.join(r['reward_from'])}`" for r in sources]
+    lines += transfer_table(rows) + recovery_table(rows)
     label = {"method": "method", "num_demos": "demos"}
     for title, lead, rows_at, by, note in (
             ("Equal gradient steps", "Per task, dataset and number of demos, every method's runs", budget_rows,
@@ -256,7 +324,8 @@ def results_markdown(rows: list[dict], command: str, budget_rows: list[dict] = (
 
 
 def bar_charts(rows: list[dict], folder: str | Path) -> list[Path]:
-    """One PNG per task: % of the demonstrator per (dataset, method, demos), error bars over seeds."""
+    """One PNG per task: L10 % of the demonstrator per (dataset, method, demos), mean with error bars (std) over
+    the seeds that have it; a cell of older runs only (no L10) shows its last evaluation instead, hatched."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -264,15 +333,23 @@ def bar_charts(rows: list[dict], folder: str | Path) -> list[Path]:
 
     paths = []
     for task in sorted({r["task"] for r in rows}):
-        sub = [r for r in rows if r["task"] == task and r["percent_mean"] is not None]
+        sub = [r for r in rows if r["task"] == task
+               and (r["l10_percent_mean"] is not None or r["percent_mean"] is not None)]
         if not sub:
             continue
         fig, ax = plt.subplots(figsize=(max(4, 1.1 * len(sub)), 3.6))
         labels = [f"{r['dataset']}\n{r['method']} ({r['num_demos']}d)" for r in sub]
-        ax.bar(range(len(sub)), [r["percent_mean"] for r in sub], yerr=[r["percent_std"] for r in sub], capsize=3)
+        l10 = [r["l10_percent_mean"] is not None for r in sub]
+        for scored, hatch, name in ((True, None, "L10 (seeds with it)"), (False, "//", "last evaluation (no L10)")):
+            idx = [i for i, s in enumerate(l10) if s == scored]
+            if idx:
+                key = "l10_percent" if scored else "percent"
+                ax.bar(idx, [sub[i][f"{key}_mean"] for i in idx], yerr=[sub[i][f"{key}_std"] for i in idx],
+                       capsize=3, color="C0", alpha=1.0 if scored else 0.45, hatch=hatch, label=name)
         ax.axhline(100, color="k", ls="--", lw=1)
         ax.set_xticks(range(len(sub)), labels, fontsize=7)
-        ax.set_ylabel("% of demonstrator (last eval)")
+        ax.set_ylabel("% of demonstrator")
+        ax.legend(fontsize=7)
         ax.set_title(task)
         fig.tight_layout()
         p = Path(folder) / f"bars_{task}.png"

@@ -141,6 +141,12 @@ class MLIRLTrainer:
             raise ValueError("the oracle (method='oracle') needs a world model with predict_reward=True")
         if cfg.method == "transfer" and not cfg.reward_path:
             raise ValueError("reward transfer (method='transfer') needs reward_path")
+        if cfg.method == "mlirl" and cfg.reward_agent_source not in ("rollouts", "buffer"):
+            raise ValueError(f"unknown reward_agent_source {cfg.reward_agent_source!r}; choose 'rollouts' or 'buffer'")
+        if cfg.method == "mlirl" and cfg.reward_agent_source == "buffer" and cfg.reward_estimator == "trajectory":
+            raise ValueError("reward_estimator='trajectory' sums r_θ along trajectories, and reward_agent_source="
+                             "'buffer' samples unordered model transitions: use reward_agent_source='rollouts' or "
+                             "reward_estimator='mean'")
         self.method = cfg.method
         self.oracle = cfg.method == "oracle"
         self.learns_reward = cfg.method in ("mlirl", "clare")
@@ -296,8 +302,6 @@ class MLIRLTrainer:
         if cfg.reward_agent_source == "buffer":
             return self.model_buffer.sample(len(self.demos.transitions(cfg.reward_horizon))).select("observation",
                                                                                                  "action")
-        if cfg.reward_agent_source != "rollouts":
-            raise ValueError(f"unknown reward_agent_source {cfg.reward_agent_source!r}")
         env = self.agent_env
         td = env.reset(TensorDict(observation=self._reward_starts, batch_size=env.batch_size), set_state=True)
         obs, act, alive = [], [], []
@@ -511,6 +515,7 @@ class MLIRLTrainer:
             reward_pearson=final.get("reward_pearson_expert", final.get("reward_pearson_dataset")),
             reward_pearson_dataset=final.get("reward_pearson_dataset"),
             reward_spearman_expert=final.get("reward_spearman_expert"),
+            reward_spearman_dataset=final.get("reward_spearman_dataset"),
             sac_updates=st["sac_updates"], reward_steps=st["reward_steps"], iterations=st["iteration"],
             wall_clock_s=st["wall_clock_s"], config=self.cfg.to_dict(),
             **({} if self.clare_stats is None else {"clare": self.clare_stats}),
