@@ -75,7 +75,7 @@ def run_quickstart(workdir: str | Path = "runs/quickstart", seed: int = 0, overr
            "random_return": scores["random"], "last_training_eval": summary["final_return"],
            "best_training_eval": summary["best_return"],
            "l10_return": summary["l10_return"], "l10_percent_of_demonstrator": summary["l10_percent_of_demonstrator"],
-           "l10_window": summary["l10_window"],
+           **{k: summary[k] for k in ("l10_window", "l10_within_std", "l10_steps", "l10_episodes")},
            "reward_pearson": summary["reward_pearson"], "sac_updates": summary["sac_updates"],
            "wall_clock_s": time.perf_counter() - t0, "workdir": str(workdir)}
     atomic_write_json(out, workdir / "quickstart.json")
