@@ -102,7 +102,9 @@ def test_quickstart_end_to_end_tiny(tmp_path):
     assert out["sac_updates"] == 5 and out["learned_return"] is not None
     assert {"l10_return", "l10_percent_of_demonstrator", "l10_window"} <= out.keys()  # the run's score (None here:
     # one iteration is no full window)
-    assert json.loads((tmp_path / "quickstart.json").read_text())["task"] == "InvertedPendulum-v5"
+    on_disk = json.loads((tmp_path / "quickstart.json").read_text())
+    assert on_disk["task"] == "InvertedPendulum-v5"
+    assert on_disk["budget"] == {"iterations": 1, "sac_updates": 5} and on_disk["curve"][-1]["num_episodes"] == 1
     assert (tmp_path / "curve.png").exists() and (tmp_path / "world_model.pt").exists()
 
 

@@ -74,12 +74,16 @@ def run_quickstart(workdir: str | Path = "runs/quickstart", seed: int = 0, overr
     out = {"task": spec.env_id, "learned_return": scores["learned"], "demonstrator_return": scores["demonstrator"],
            "random_return": scores["random"], "last_training_eval": summary["final_return"],
            "best_training_eval": summary["best_return"],
-           "l10_return": summary["l10_return"], "l10_percent_of_demonstrator": summary["l10_percent_of_demonstrator"],
-           **{k: summary[k] for k in ("l10_window", "l10_within_std", "l10_steps", "l10_episodes")},
-           "reward_pearson": summary["reward_pearson"], "sac_updates": summary["sac_updates"],
+           **{k: summary[k] for k in SUMMARY_FIELDS},
            "wall_clock_s": time.perf_counter() - t0, "workdir": str(workdir)}
     atomic_write_json(out, workdir / "quickstart.json")
     return out
+
+
+SUMMARY_FIELDS = ("l10_return", "l10_percent_of_demonstrator", "l10_window", "l10_within_std", "l10_steps",
+                  "l10_episodes", "reward_pearson", "sac_updates", "budget", "git_commit", "curve")
+"""The run summary's fields ``quickstart.json`` carries: the L10 score, the budget fixed before the run, the commit,
+and the learning curve (every evaluation with its episode count), so that the score can be checked from the file."""
 
 
 class _ControllerPolicy(torch.nn.Module):
