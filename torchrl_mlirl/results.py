@@ -149,6 +149,24 @@ def _fmt(m, s, digits=1) -> str:
     return "–" if m is None else f"{m:.{digits}f} ± {s:.{digits}f}"
 
 
+def _l10_cell(r: dict | None, bold: bool = False, ref: float | None = None) -> str:
+    """An ``aggregate`` row's L10 as a table cell: mean ± std (% of the demonstrator), the number of seeds in
+    brackets, a reference figure in square brackets; '–' without a run that has an L10 score."""
+    if r is None or not r["l10_seeds"]:
+        return "–"
+    value = _fmt(r["l10_percent_mean"], r["l10_percent_std"])
+    return (f"{f'**{value}**' if bold else value} ({len(r['l10_seeds'])})"
+            + ("" if ref is None else f" [{ref:.0f}]"))
+
+
+def _by_cell(rows: list[dict]) -> dict:
+    """``aggregate`` rows as ``{(task, dataset, num_demos): {method: row}}``."""
+    cells = defaultdict(dict)
+    for r in rows:
+        cells[(r["task"], r["dataset"], r["num_demos"])][r["method"]] = r
+    return cells
+
+
 PAPER_COLUMNS = (("mlirl", "ML-IRL"), ("clare", "CLARE"), ("oracle", "oracle (true reward)"), ("bc", "BC"),
                  ("iqlearn", "IQ-Learn"), ("valuedice_demos", "ValueDICE (demos)"),
                  ("valuedice", "ValueDICE (demos + data)"))
@@ -167,25 +185,15 @@ def paper_table(rows: list[dict], num_demos: int) -> list[str]:
     >>> paper_table([row], 5)[-1]
     '| hopper | medium-expert | 95 | **97.0 ± 2.0** (2) [95] | – | – | – | – | – | – | 100.0 ± 3.0 | 0.50 ± 0.10 | 50 |'
     """
-    cells = defaultdict(dict)
-    for r in rows:
-        if r["num_demos"] == num_demos:
-            cells[(r["task"], r["dataset"])][r["method"]] = r
+    cells = {(task, dataset): by for (task, dataset, demos), by in _by_cell(rows).items() if demos == num_demos}
     lines = ["| task | dataset | paper ML-IRL % | " + " | ".join(name for _, name in PAPER_COLUMNS)
              + " | ML-IRL D4RL-normalised (L10) | ML-IRL reward Pearson | ML-IRL min per run |",
              "|" + "---|" * (len(PAPER_COLUMNS) + 6)]
     for (task, dataset), by_method in sorted(cells.items()):
         paper = paper_percent(task, dataset, "mlirl", num_demos)
         out = [task, dataset, "–" if paper is None else f"{paper:.0f}"]
-        for method, _ in PAPER_COLUMNS:
-            r = by_method.get(method)
-            if r is None or not r["l10_seeds"]:
-                out.append("–")
-                continue
-            ref = paper_percent(task, dataset, method, num_demos)
-            value = _fmt(r["l10_percent_mean"], r["l10_percent_std"])
-            out.append(f"{f'**{value}**' if method == 'mlirl' else value} ({len(r['l10_seeds'])})"
-                       + ("" if ref is None else f" [{ref:.0f}]"))
+        out += [_l10_cell(by_method.get(method), bold=method == "mlirl",
+                          ref=paper_percent(task, dataset, method, num_demos)) for method, _ in PAPER_COLUMNS]
         m = by_method.get("mlirl")
         out += ["–", "–", "–"] if m is None else [
             _fmt(m["l10_d4rl_mean"], m["l10_d4rl_std"]), _fmt(m["pearson_mean"], m["pearson_std"], 2),
@@ -206,19 +214,9 @@ def transfer_table(rows: list[dict]) -> list[str]:
     ...                 row("oracle", 80.0)])[-1]
     '| hopper | medium-replay | 5 | **90.0 ± 0.0** (1) | – | 80.0 ± 0.0 (1) | `hopper-medium-expert-mlirl-d5-s0` |'
     """
-    cells = defaultdict(dict)
-    for r in rows:
-        cells[(r["task"], r["dataset"], r["num_demos"])][r["method"]] = r
-    sub = [(key, by) for key, by in sorted(cells.items()) if "transfer" in by]
+    sub = [(key, by) for key, by in sorted(_by_cell(rows).items()) if "transfer" in by]
     if not sub:
         return []
-
-    def l10(r, bold=False):
-        if r is None or not r["l10_seeds"]:
-            return "–"
-        value = _fmt(r["l10_percent_mean"], r["l10_percent_std"])
-        return f"{f'**{value}**' if bold else value} ({len(r['l10_seeds'])})"
-
     lines = ["", "## Reward transfer", "",
              "The paper's Fig. 4: the same model-based SAC with the penalty on the row's dataset, its reward the frozen "
              "r_θ of ML-IRL runs on another dataset (the true reward is not used), next to ML-IRL learning its reward "
@@ -226,8 +224,8 @@ def transfer_table(rows: list[dict]) -> list[str]:
              "", "| task | dataset | demos | transfer | ML-IRL | oracle (true reward) | r_θ from |", "|" + "---|" * 7]
     for (task, dataset, demos), by in sub:
         t = by["transfer"]
-        lines.append(f"| {task} | {dataset} | {demos} | {l10(t, bold=True)} | {l10(by.get('mlirl'))} | "
-                     f"{l10(by.get('oracle'))} | {', '.join(f'`{x}`' for x in t['reward_from']) or '–'} |")
+        lines.append(f"| {task} | {dataset} | {demos} | {_l10_cell(t, bold=True)} | {_l10_cell(by.get('mlirl'))} | "
+                     f"{_l10_cell(by.get('oracle'))} | {', '.join(f'`{x}`' for x in t['reward_from']) or '–'} |")
     return lines
 
 
