@@ -105,6 +105,9 @@ def test_quickstart_end_to_end_tiny(tmp_path):
     on_disk = json.loads((tmp_path / "quickstart.json").read_text())
     assert on_disk["task"] == "InvertedPendulum-v5"
     assert on_disk["budget"] == {"iterations": 1, "sac_updates": 5} and on_disk["curve"][-1]["num_episodes"] == 1
+    from torchrl_mlirl.checkpoint import git_commit
+
+    assert on_disk["git_commit"] == git_commit()
     assert (tmp_path / "curve.png").exists() and (tmp_path / "world_model.pt").exists()
 
 

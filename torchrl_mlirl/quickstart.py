@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .checkpoint import atomic_write_json
+from .checkpoint import atomic_write_json, record_commit
 from .config import load_config
 from .data.build import controller_dataset
 from .data.controllers import find_linear_controller
@@ -64,6 +64,7 @@ def run_quickstart(workdir: str | Path = "runs/quickstart", seed: int = 0, overr
     print(f"[4/5] world model: {cfg.num_members} members on {data.shape[0]} transitions", flush=True)
     wm = get_world_model(data, cfg, workdir / "world_model.pt", workdir / "world_model_fit.pt")
     print(f"[5/5] ML-IRL: {cfg.num_iters} iterations × {cfg.sac_updates_per_iter} SAC updates", flush=True)
+    record_commit(workdir / "mlirl")  # the summary's git_commit, as for runs of scripts/train_mlirl.py
     trainer = MLIRLTrainer(cfg, data, demos, wm, workdir / "mlirl", eval_expert=held_out.transitions())
     summary = trainer.train()
     trainer.close()
