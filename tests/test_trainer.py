@@ -264,3 +264,39 @@ def test_selected_policy_is_the_windows_best_estimate_and_survives_resume(parts,
     off.close()
     with pytest.raises(ValueError, match="no selected policy"):
         load_actor(tmp_path / "off", which="selected")
+
+
+def test_reward_std_fixes_the_spread_the_policy_sees(parts, tmp_path):
+    """``reward_std``: SAC's minibatches and the model rollouts carry ``c·r_θ`` with ``std(c·r_θ) = reward_std``
+    over the fixed dataset pairs, re-measured after each reward phase (so it follows θ) and after a resume; the
+    reward loss still trains r_θ itself. Without it, ``c = 1``."""
+    plain = make(parts, tmp_path / "plain", num_iters=1)
+    assert plain.rescale_reward() == 1.0 and float(plain.reward_scale) == 1.0
+    tr = make(parts, tmp_path / "std", reward_std=2.5, reward_lr=1e-2, num_iters=2)
+
+    @torch.no_grad()
+    def spread():
+        return float(tr.reward(tr._std_pairs.copy())["learned_reward"].std() * tr.reward_scale)
+
+    assert tr._std_pairs.shape[0] == min(parts[0].shape[0], tr.REWARD_STD_PAIRS)
+    assert spread() == pytest.approx(2.5, rel=1e-4)
+    c0 = float(tr.reward_scale)
+    logs = tr.run_iteration()  # a reward phase: θ moves, and c with it
+    assert logs["reward_scale"] == pytest.approx(float(tr.reward_scale)) and float(tr.reward_scale) != c0
+    assert spread() == pytest.approx(2.5, rel=1e-4)
+    # what SAC sees: real pairs (U = 0) carry exactly c·r_θ; model pairs c·r_θ − λ·U
+    batch = tr.sample_batch()
+    r = tr.reward(batch.select("observation", "action").copy())["learned_reward"].reshape(-1, 1)
+    lam_u = tr.cfg.penalty_coef * batch["next", "uncertainty", tr.cfg.penalty]
+    assert torch.allclose(batch["next", "reward"], tr.reward_scale * r - lam_u, atol=1e-5)
+    data = tr.collect()  # the collector's env holds the same factor
+    r = tr.reward(data.select("observation", "action").copy())["learned_reward"].reshape(*data.shape, 1)
+    assert torch.allclose(data["next", "reward"], tr.reward_scale * r - data["next", "penalty"], atol=1e-5)
+    tr.save_checkpoint(tr.ckpt_path)
+    resumed = make(parts, tmp_path / "std", reward_std=2.5, reward_lr=1e-2, num_iters=2)
+    assert float(resumed.reward_scale) == pytest.approx(float(tr.reward_scale), rel=1e-6)
+    tr.close()
+    resumed.close()
+    plain.close()
+    with pytest.raises(ValueError, match="reward_std must be a positive number"):
+        make(parts, tmp_path / "bad", reward_std=0.0)

@@ -149,6 +149,12 @@ class MLIRLConfig:
     reward_output: str | None = None
     """``None``: a linear output (the reference); ``"softplus"``: a positive reward, i.e. a survival bias in tasks
     whose episodes terminate (see ``RewardMLP``)."""
+    reward_std: float | None = None
+    """``None``: the policy sees r_θ as learned. A float: the policy sees ``c·r_θ`` (SAC's minibatches, the model
+    rollouts, the model estimate; the reward loss trains r_θ itself), where ``c = reward_std / std(r_θ)`` over a
+    fixed sample of ``MLIRLTrainer.REWARD_STD_PAIRS`` dataset pairs, re-measured after each reward phase. The loss, a
+    difference of means, leaves r_θ's scale free, so without this r_θ's weight against λ·U drifts as θ trains;
+    with it λ is in units of r_θ's spread over the data. A rescale, no shift: a terminating task keeps r_θ's sign."""
     clare_threshold: float = 0.5
     """CLARE: a pair of dataset ∪ demos is model-certain when its uncertainty is below this share of the largest
     (the authors' default 0.5; 0.1 for halfcheetah-medium)."""

@@ -7,7 +7,8 @@ One iteration:
    model buffer;
 2. ``sac_updates_per_iter`` SAC (TorchRL ``SACLoss``) updates on minibatches that mix model transitions and real
    dataset transitions (``real_ratio``), drawn ``SAMPLE_CHUNK`` at a time and relabelled at sample time with the
-   *current* ``r_θ(s, a) − λ·U(s, a)`` (``U = 0`` for real data). **The dataset's true reward is never stored in
+   *current* ``r_θ(s, a) − λ·U(s, a)`` (``U = 0`` for real data; ``c·r_θ`` with ``reward_std``, which holds r_θ's
+   spread over the data fixed). **The dataset's true reward is never stored in
    the buffers**: it is kept apart for the evaluation metrics only;
 3. every ``reward_every`` iterations, ``reward_steps`` steps of ``MLIRLRewardLoss``: the expert side from the demos,
    the agent side from model rollouts of the current policy started at the demos' initial states (or from the
@@ -34,6 +35,7 @@ Example (tiny sizes):
 from __future__ import annotations
 
 import copy
+import math
 import os
 import time
 from collections.abc import Callable
@@ -96,6 +98,8 @@ class MLIRLTrainer:
     KEYS = ("observation", "action", ("next", "observation"), ("next", "terminated"), ("next", "done"))
     SAMPLE_CHUNK = 50
     """SAC minibatches drawn and relabelled together (one replay-buffer call and one r_θ forward for 50)."""
+    REWARD_STD_PAIRS = 20_000
+    """Dataset pairs over which ``reward_std`` measures r_θ's spread (a fixed sample, drawn once from the seed)."""
 
     def __init__(self, config: MLIRLConfig, transitions: TensorDict, demos: ExpertDemos,
                  world_model: GaussianEnsemble, workdir: str | os.PathLike, eval_expert: TensorDict | None = None,
@@ -147,6 +151,8 @@ class MLIRLTrainer:
             raise ValueError("reward_estimator='trajectory' sums r_θ along trajectories, and reward_agent_source="
                              "'buffer' samples unordered model transitions: use reward_agent_source='rollouts' or "
                              "reward_estimator='mean'")
+        if cfg.reward_std is not None and not (math.isfinite(cfg.reward_std) and cfg.reward_std > 0):
+            raise ValueError(f"reward_std must be a positive number or None, got {cfg.reward_std!r}")
         self.method = cfg.method
         self.oracle = cfg.method == "oracle"
         self.learns_reward = cfg.method in ("mlirl", "clare")
@@ -187,6 +193,15 @@ class MLIRLTrainer:
             ck = safe_load(cfg.reward_path)
             self.reward.load_state_dict(ck["reward"] if "reward" in ck else ck)
             self.reward.requires_grad_(False)
+        # reward_std: the factor c of c·r_θ that the policy sees, shared by reference with every LearnedReward
+        self.reward_scale = torch.ones((), device=self.device)
+        self._std_pairs = None
+        if cfg.reward_std is not None and self.method != "oracle":
+            n = transitions.shape[0]
+            g = torch.Generator().manual_seed(cfg.seed + 3)
+            idx = torch.randperm(n, generator=g)[: min(n, self.REWARD_STD_PAIRS)]
+            self._std_pairs = transitions[idx].select("observation", "action").to(self.device)
+            self.rescale_reward()
 
     def _build_buffers(self, transitions: TensorDict, eval_expert: TensorDict | None) -> None:
         """The real-data buffer (the true reward left out, but for the oracle), the FIFO model buffer, and the
@@ -257,7 +272,18 @@ class MLIRLTrainer:
     def _reward_transforms(self) -> list:
         """``r_θ − λ·U`` for ML-IRL; ``r − λ·U`` (the env's or dataset's true reward) for the oracle."""
         pen = UncertaintyPenalty(self.cfg.penalty, self.cfg.penalty_coef)
-        return [pen] if self.oracle else [LearnedReward(self.reward), pen]
+        scale = None if self._std_pairs is None else self.reward_scale
+        return [pen] if self.oracle else [LearnedReward(self.reward, scale=scale), pen]
+
+    @torch.no_grad()
+    def rescale_reward(self) -> float:
+        """With ``reward_std``: set the policy's factor ``c = reward_std / std(r_θ)`` over the fixed dataset pairs
+        (in place: every ``LearnedReward`` reads it); returns ``c`` (1 without ``reward_std``)."""
+        if self._std_pairs is None:
+            return 1.0
+        std = self.reward(self._std_pairs.copy())["learned_reward"].std()
+        self.reward_scale.copy_(self.cfg.reward_std / std.clamp_min(1e-6))
+        return float(self.reward_scale)
 
     # ------------------------------------------------------------------------------------------------- steps
     def collect(self) -> TensorDict:
@@ -460,6 +486,8 @@ class MLIRLTrainer:
         logs.update({k: float(out[k]) for k in ("loss_actor", "loss_qvalue", "loss_alpha", "alpha", "entropy")})
         if self.learns_reward and st["iteration"] % cfg.reward_every == 0:
             logs.update({k: float(v) for k, v in self.reward_update().items()})
+            if self._std_pairs is not None:
+                logs["reward_scale"] = self.rescale_reward()
         st["iteration"] += 1
         return logs
 
@@ -548,6 +576,7 @@ class MLIRLTrainer:
         self._selected_policy = ck.get("selected_policy")
         self.sac_optim.load_state_dict(ck["sac_optim"])
         self.reward.load_state_dict(ck["reward"])
+        self.rescale_reward()  # c is a function of θ and the fixed pairs: recomputed, not stored
         self.reward_optim.load_state_dict(ck["reward_optim"])
         n = ck["model_buffer_len"]
         if n:
