@@ -147,6 +147,8 @@ def test_clare_method_settings(parts, tmp_path):
     cfg = run_config("clare", "hopper", "medium-expert", seed=2, overrides={"reward_every": 3})
     assert (cfg.method, cfg.reward_lr, cfg.reward_weight_decay, cfg.reward_every) == ("clare", 5e-5, 1e-5, 3)
     assert cfg.penalty_coef == 0.0  # CLARE's conservatism is in its reward: no penalty in the policy phase
+    hc = run_config("clare", "halfcheetah", "medium-expert", seed=0)
+    assert load_config("halfcheetah", "medium-expert").reward_std == 5.0 and hc.reward_std is None  # its own scale
     assert cfg.horizon == load_config("hopper", "medium-expert").horizon  # the cell's policy phase, as ML-IRL's
     with pytest.raises(ValueError, match="method must be one of .*, got 'gail'"):
         make(parts, tmp_path, method="gail")

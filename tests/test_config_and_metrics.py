@@ -24,6 +24,7 @@ def test_reference_table_values():
     assert load_config("walker2d", "medium-replay").num_members == 13
     hc = load_config("halfcheetah", "medium-expert")
     assert (hc.horizon, hc.penalty_coef, hc.penalty, hc.model_holdout_fraction) == (5, 4.56, "max_aleatoric", 0.05)
+    assert (hc.reward_std, hc.reward_lr) == (5.0, 1e-3)  # adopted: benchmarks/stability, halfcheetah-mlirl-150k
 
 
 def test_overrides_and_unknown_keys(tmp_path):

@@ -278,7 +278,8 @@ def check_fields(values: dict[str, Any], known, what: str) -> None:
 MODEL_BASED_METHODS = ("mlirl", "clare", "oracle", "transfer")
 """Methods that train SAC in the world model (``MLIRLConfig``, ``MLIRLTrainer``)."""
 METHOD_SETTINGS: dict[str, dict[str, Any]] = {
-    "clare": {"reward_lr": 5e-5, "reward_weight_decay": 1e-5, "reward_every": 2, "penalty_coef": 0.0},
+    "clare": {"reward_lr": 5e-5, "reward_weight_decay": 1e-5, "reward_every": 2, "penalty_coef": 0.0,
+              "reward_std": None},
 }
 """What a model-based method sets on top of the cell's config (``--set`` goes on top of these). CLARE's reward
 optimiser follows the authors' code: Adam at 5e-5 with weight decay 1e-5, one step per 2,000 SAC updates (theirs:
@@ -286,7 +287,8 @@ optimiser follows the authors' code: Adam at 5e-5 with weight decay 1e-5, one st
 authors' policy phase has no uncertainty penalty: λ = 0 here too. Under the cell's λ (hopper medium-expert: 5.9)
 CLARE's small reward (≈ 0.08 per step) is far below the penalty (0.6–1.9) and the policy learns to fall at once:
 L10 0.2% of the demonstrator, against 86.5% with λ = 0 on the same setting
-(``benchmarks/results/mlirl_vs_clare/``)."""
+(``benchmarks/results/mlirl_vs_clare/``). CLARE's reward also keeps its own scale where a cell's config rescales
+ML-IRL's (``reward_std``, a weight against a penalty CLARE does not have)."""
 MODEL_FREE_METHODS = ("bc", "iqlearn", "valuedice", "valuedice_demos")
 """Methods without a world model: BC (``BCConfig``), IQ-Learn and ValueDICE (``OfflineILConfig``; on demos + dataset,
 or, ``valuedice_demos``, on the demos alone as the paper runs it)."""
