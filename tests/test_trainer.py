@@ -1,5 +1,6 @@
 import json
 import math
+import time
 
 import pytest
 import torch
@@ -47,15 +48,20 @@ def test_runs_and_writes_summary(parts, tmp_path):
     final = tr.state["history"][-1]  # reward recovery: the final evaluation's correlations
     for k in ("reward_spearman_expert", "reward_pearson_dataset", "reward_spearman_dataset"):
         assert on_disk[k] == final[k], k
-    assert (tmp_path / "mlirl" / "scalars" / "loss_qvalue.csv").exists()
+    for name in ("loss_qvalue", "time_collect_s", "time_sac_s", "time_reward_s", "time_eval_s"):
+        assert (tmp_path / "mlirl" / "scalars" / f"{name}.csv").exists(), name
     assert torch.load(tmp_path / "checkpoint.pt", weights_only=True)["state"]["iteration"] == 5
 
 
 def test_logs_the_reward_sac_sees_on_model_rollouts(parts, tmp_path):
     """``model_reward``: the mean of r_θ − λ·U over the iteration's rollouts, as stored for SAC."""
     tr = make(parts, tmp_path, num_iters=1)
+    t0 = time.perf_counter()
     logs = tr.run_iteration()
+    elapsed = time.perf_counter() - t0
     tr.close()
+    phases = [logs[f"time_{k}_s"] for k in ("collect", "sac", "reward")]  # where the iteration's time went
+    assert all(t > 0 for t in phases) and sum(phases) <= elapsed
     stored = tr.model_buffer[: len(tr.model_buffer)]["next"]  # the first iteration's rollouts only
     assert len(tr.model_buffer) == 64 * 4
     assert logs["model_reward"] == pytest.approx(float(stored["reward"].mean()), rel=1e-5)

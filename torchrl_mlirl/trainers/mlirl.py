@@ -456,6 +456,7 @@ class MLIRLTrainer:
         """One iteration without evaluation or checkpoint: collect model rollouts, ``sac_updates_per_iter`` SAC
         updates on mixed minibatches, and (every ``reward_every`` iterations) the reward phase. Returns its logs."""
         cfg, st = self.cfg, self.state
+        t0 = time.perf_counter()
         data = self.collect()
         # model_reward: the mean per-step reward SAC sees on these rollouts (r_θ − λ·U; the oracle's: r − λ·U). In a
         # task that terminates, a policy whose reward is below 0 gains by ending its episode: near 0, it swings.
@@ -476,6 +477,7 @@ class MLIRLTrainer:
                 f"above the target variance), that it was fitted on this dataset, and the {self.task.name} "
                 "termination function"
             )
+        t_collect = time.perf_counter()
         done = 0
         while done < cfg.sac_updates_per_iter:  # r_θ is fixed during the policy phase: draw minibatches in chunks
             chunk = self.sample_batch(min(self.SAMPLE_CHUNK, cfg.sac_updates_per_iter - done))
@@ -483,11 +485,15 @@ class MLIRLTrainer:
                 out = self.sac_update(chunk[i])
                 st["sac_updates"] += 1
             done += chunk.shape[0]
+        t_sac = time.perf_counter()
         logs.update({k: float(out[k]) for k in ("loss_actor", "loss_qvalue", "loss_alpha", "alpha", "entropy")})
         if self.learns_reward and st["iteration"] % cfg.reward_every == 0:
             logs.update({k: float(v) for k, v in self.reward_update().items()})
             if self._std_pairs is not None:
                 logs["reward_scale"] = self.rescale_reward()
+        # where an iteration's wall-clock goes (seconds): the budget of a run is mostly these three and evaluation
+        logs.update(time_collect_s=t_collect - t0, time_sac_s=t_sac - t_collect,
+                    time_reward_s=time.perf_counter() - t_sac)
         st["iteration"] += 1
         return logs
 
@@ -503,7 +509,9 @@ class MLIRLTrainer:
                 logs = self.run_iteration()
                 last = st["iteration"] >= total
                 if is_eval_iteration(st["iteration"], total, cfg.eval_every, cfg.eval_last):
+                    t_eval = time.perf_counter()
                     ev = self.evaluate()
+                    logs["time_eval_s"] = time.perf_counter() - t_eval
                     st["history"].append(ev)
                     self._select(ev, total)
                     logs.update({f"eval_{k}": v for k, v in ev.items() if isinstance(v, (int, float))})
