@@ -211,6 +211,26 @@ def test_actor_ema_is_the_evaluated_policy(parts, tmp_path):
     assert all(torch.equal(r, e) for r, e in zip(resumed.policy.parameters(), tr.policy.parameters()))
 
 
+def test_load_reward_gives_the_learned_reward(parts, tmp_path):
+    """``load_reward(run)``: the run's r_θ as trained (same outputs as the trainer's), and a clear refusal for a run
+    that learns none (the oracle trains no r_θ, though its checkpoint holds one)."""
+    from torchrl_mlirl.checkpoint import atomic_save, safe_load
+    from torchrl_mlirl.evaluation import load_reward
+
+    tr = make(parts, tmp_path / "run", num_iters=2)
+    tr.train()
+    tr.close()
+    reward, config = load_reward(tmp_path / "run")
+    pairs = parts[0][:100].select("observation", "action")
+    with torch.no_grad():
+        assert torch.equal(reward(pairs.copy())["learned_reward"], tr.reward(pairs.copy())["learned_reward"])
+    assert tuple(config["reward_hidden"]) == (32, 32) and not reward.training
+    ck = safe_load(tmp_path / "run" / "checkpoint.pt")
+    atomic_save({**ck, "config": {**ck["config"], "method": "oracle"}}, tmp_path / "oracle.pt")
+    with pytest.raises(ValueError, match="oracle run holds no learned reward"):
+        load_reward(tmp_path / "oracle.pt")
+
+
 def test_model_estimate_is_logged_and_leaves_training_unchanged(parts, tmp_path):
     """Each evaluation logs the policy's world-model return under the training reward (no true reward); the
     summary reports the evaluation it would select in the L10 window; training is the same with it off."""

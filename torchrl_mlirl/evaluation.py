@@ -10,7 +10,7 @@ Example:
     2
 
 A trained run's policy is scored again, e.g. with more episodes, by ``load_actor(run_folder)`` (the
-``scripts/evaluate_policy.py`` command).
+``scripts/evaluate_policy.py`` command); ``load_reward(run_folder)`` gives the reward it learned.
 """
 
 from __future__ import annotations
@@ -162,23 +162,10 @@ def load_actor(run: str | os.PathLike, task: str | None = None, which: str = "fi
         >>> actor(TensorDict(observation=torch.zeros(4, 11), batch_size=[4]))["action"].shape
         torch.Size([4, 3])
     """
-    from .checkpoint import safe_load
     from .modules import make_sac_actor
     from .tasks import get_task
 
-    path = Path(run)
-    ckpt = path / "checkpoint.pt" if path.is_dir() else path
-    if not ckpt.exists():
-        raise FileNotFoundError(f"no checkpoint at {ckpt}")
-    ck = safe_load(ckpt)
-    config = ck.get("config")
-    if config is None and (ckpt.parent / "summary.json").exists():
-        config = json.loads((ckpt.parent / "summary.json").read_text()).get("config")
-    config = dict(upgrade_config(config) or {})  # under today's field names
-    if task is not None:
-        config["task"] = task
-    if "task" not in config:
-        raise ValueError(f"{ckpt}: the run's config (checkpoint or summary.json) is missing; pass task=")
+    ckpt, ck, config = _read_run(run, task)
     loss_state = ck.get("sac_loss", ck.get("loss"))
     if loss_state is None:
         raise ValueError(f"{ckpt} holds no loss state ('sac_loss' or 'loss'): not a checkpoint of this library")
@@ -203,3 +190,64 @@ def load_actor(run: str | os.PathLike, task: str | None = None, which: str = "fi
         raise ValueError(f"{ckpt}: its actor does not match task {spec.name!r} (obs {spec.obs_dim}, act "
                          f"{spec.act_dim}) and num_cells {config.get('num_cells')}: {e}") from None
     return actor.eval(), config
+
+
+def load_reward(run: str | os.PathLike, task: str | None = None) -> tuple[torch.nn.Module, dict]:
+    """The reward r_θ a run learned (ML-IRL or CLARE; a transfer run's frozen copy), and the run's config.
+
+    ``run`` is a run folder or its ``checkpoint.pt``. r_θ is the network as trained; with ``reward_std`` the
+    policy saw it rescaled by ``c = reward_std / std(r_θ)`` over dataset pairs (a positive factor: the same
+    ranking of (s, a)). Returns ``(reward, config)``; ``reward`` maps ``observation [*B, obs_dim]`` and
+    ``action [*B, act_dim]`` to ``learned_reward [*B, 1]``, in eval mode.
+
+    Example (a checkpoint written by hand; trainers write ``workdir/checkpoint.pt``):
+        >>> import tempfile, torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_mlirl.checkpoint import atomic_save
+        >>> from torchrl_mlirl.modules import make_reward_model
+        >>> run = tempfile.mkdtemp()
+        >>> atomic_save({"reward": make_reward_model(11, 3, (32,)).state_dict(),
+        ...              "config": {"task": "hopper", "reward_hidden": [32]}}, f"{run}/checkpoint.pt")
+        >>> reward, config = load_reward(run)
+        >>> reward(TensorDict(observation=torch.zeros(4, 11), action=torch.zeros(4, 3), batch_size=[4])
+        ...        )["learned_reward"].shape
+        torch.Size([4, 1])
+    """
+    from .modules import make_reward_model
+    from .tasks import get_task
+
+    ckpt, ck, config = _read_run(run, task)
+    if "reward" not in ck or config.get("method") == "oracle":  # the oracle's r_θ is never trained
+        raise ValueError(f"{ckpt}: a {config.get('method', 'baseline')} run holds no learned reward (ML-IRL, CLARE "
+                         "and transfer runs do)")
+    spec = get_task(config["task"])
+    reward = make_reward_model(spec.obs_dim, spec.act_dim, tuple(config.get("reward_hidden", (256, 256))),
+                               output_clamp=config.get("reward_clamp"),
+                               output_activation=config.get("reward_output"))
+    try:
+        reward.load_state_dict(ck["reward"])
+    except RuntimeError as e:
+        raise ValueError(f"{ckpt}: its reward does not match task {spec.name!r} (obs {spec.obs_dim}, act "
+                         f"{spec.act_dim}) and reward_hidden {config.get('reward_hidden')}: {e}") from None
+    return reward.eval(), config
+
+
+def _read_run(run: str | os.PathLike, task: str | None) -> tuple[Path, dict, dict]:
+    """``(checkpoint file, its contents, the run's config under today's field names)`` of a run folder or
+    checkpoint file; the config comes from the checkpoint, else ``summary.json`` beside it; ``task`` overrides."""
+    from .checkpoint import safe_load
+
+    path = Path(run)
+    ckpt = path / "checkpoint.pt" if path.is_dir() else path
+    if not ckpt.exists():
+        raise FileNotFoundError(f"no checkpoint at {ckpt}")
+    ck = safe_load(ckpt)
+    config = ck.get("config")
+    if config is None and (ckpt.parent / "summary.json").exists():
+        config = json.loads((ckpt.parent / "summary.json").read_text()).get("config")
+    config = dict(upgrade_config(config) or {})  # under today's field names
+    if task is not None:
+        config["task"] = task
+    if "task" not in config:
+        raise ValueError(f"{ckpt}: the run's config (checkpoint or summary.json) is missing; pass task=")
+    return ckpt, ck, config

@@ -28,19 +28,16 @@ def spread(run: Path, obs: torch.Tensor, act: torch.Tensor, u: dict, wm) -> dict
 
     from torchrl_mlirl.checkpoint import safe_load
     from torchrl_mlirl.envs.penalty import pair_uncertainty
-    from torchrl_mlirl.modules import make_reward_model
+    from torchrl_mlirl.evaluation import load_reward
 
-    ck = safe_load(run / "checkpoint.pt")
-    cfg = ck["config"]
+    reward, cfg = load_reward(run)
     if cfg["penalty"] not in u:
         u[cfg["penalty"]] = pair_uncertainty(wm, obs, act, cfg["penalty"], elites_only=False)
     lam_u = cfg["penalty_coef"] * u[cfg["penalty"]]
-    reward = make_reward_model(obs.shape[-1], act.shape[-1], tuple(cfg["reward_hidden"]),
-                               output_clamp=cfg.get("reward_clamp"), output_activation=cfg.get("reward_output"))
-    reward.load_state_dict(ck["reward"])
+    state = safe_load(run / "checkpoint.pt")["state"]
     with torch.no_grad():
         r = reward(TensorDict(observation=obs, action=act, batch_size=[obs.shape[0]]))["learned_reward"].reshape(-1)
-    return {"run": str(run), "iteration": ck["state"]["iteration"], "reward_steps": ck["state"]["reward_steps"],
+    return {"run": str(run), "iteration": state["iteration"], "reward_steps": state["reward_steps"],
             "penalty": cfg["penalty"], "penalty_coef": cfg["penalty_coef"], "penalty_mean": float(lam_u.mean()),
             "penalty_median": float(lam_u.median()), "reward_mean": float(r.mean()), "reward_std": float(r.std()),
             "std_over_mean_penalty": float(r.std() / lam_u.mean())}
