@@ -35,6 +35,21 @@ def test_aggregate_means_over_seeds():
     assert "| hopper | medium | 5 | – | – | – | `hopper-medium-expert-mlirl-d5-s0` |" in results_markdown([row], "cmd")
 
 
+def test_world_model_fits_are_reported():
+    """RESULTS.md says whether a group's seeds shared one world-model fit (``model_seed``) or had one each."""
+    def with_cfg(method, seed, **cfg):
+        return {**run("hopper", method, seed, 800, 900), "config": {"seed": seed, **cfg}}
+
+    shared = [with_cfg("mlirl", s, num_members=7, model_seed=0) for s in (0, 1, 2)]
+    own = [with_cfg("oracle", s, num_members=7, model_seed=None) for s in (0, 1)]
+    rows = {r["method"]: r for r in aggregate([*shared, *own, with_cfg("bc", 0)])}
+    assert (rows["mlirl"]["model_fits"], rows["oracle"]["model_fits"], rows["bc"]["model_fits"]) == ([0], [0, 1], [])
+    md = results_markdown(list(rows.values()), "cmd")
+    lines = {m: next(x for x in md.splitlines() if x.startswith(f"| hopper | medium-expert | {m} |")) for m in rows}
+    assert lines["mlirl"].endswith("| 1, shared (model_seed 0) |")
+    assert lines["oracle"].endswith("| 2, one per seed |") and lines["bc"].endswith("| – |")
+
+
 def test_script_writes_table_and_charts(tmp_path):
     sys.path.insert(0, str(ROOT / "scripts"))
     import aggregate_results

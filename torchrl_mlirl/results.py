@@ -89,8 +89,29 @@ def aggregate(summaries: list[dict]) -> list[dict]:
         # transfer cells: the ML-IRL run(s) whose frozen r_θ labelled the data (the reward file's folder)
         row["reward_from"] = sorted({Path(r["config"]["reward_path"]).parent.name for r in runs
                                      if r.get("config", {}).get("reward_path")})
+        # the world-model fits the group's seeds trained in (seed of each fit: model_seed, else the run's seed)
+        row["model_fits"] = sorted({_fit_seed(r) for r in runs if _fit_seed(r) is not None})
         rows.append(row)
     return rows
+
+
+def _fit_seed(summary: dict) -> int | None:
+    """The seed of the world-model fit a run trained in (``model_seed``, else the run's seed); ``None`` for a
+    method without a world model (its config has no ``num_members``) or a summary without a config."""
+    cfg = summary.get("config") or {}
+    if "num_members" not in cfg:
+        return None
+    return cfg["model_seed"] if cfg.get("model_seed") is not None else cfg.get("seed", summary["seed"])
+
+
+def _fits_cell(r: dict) -> str:
+    """``model_fits`` as a table cell: one fit shared by several seeds, one per seed, or '–' (no world model)."""
+    fits = r["model_fits"]
+    if not fits:
+        return "–"
+    if len(fits) == 1:
+        return f"1, shared (model_seed {fits[0]})" if r["num_seeds"] > 1 else f"1 (seed {fits[0]})"
+    return f"{len(fits)}, one per seed" if len(fits) == r["num_seeds"] else f"{len(fits)} (seeds {fits})"
 
 
 def _d4rl(task: str, value: float | None) -> float | None:
@@ -271,7 +292,9 @@ def results_markdown(rows: list[dict], command: str, budget_rows: list[dict] = (
              "the last checkpoint's policy scored again on fresh seeds (`scripts/evaluate_policy.py`; episodes in "
              "brackets), where that was done. 'gradient steps': SAC updates (ML-IRL, CLARE, oracle, transfer) or "
              "the baseline's gradient steps, per run. 'paper': the published figure, % of the paper's expert "
-             "(`torchrl_mlirl/paper.py`).", ""]
+             "(`torchrl_mlirl/paper.py`). 'world-model fits': the world models a group's seeds trained in; "
+             "'shared' where the seeds share one fit per dataset (`model_seed`, as the reference code does: the "
+             "seeds then differ in demos, policy, reward and rollouts, not in the world model).", ""]
     for demos in sorted({r["num_demos"] for r in rows}, reverse=True):
         lines += [f"## The paper's table, {demos} demo{'s' if demos > 1 else ''}", "",
                   "L10 % of the demonstrator, mean ± std over seeds (seeds), [the paper's figure, % of its expert]. "
@@ -280,10 +303,10 @@ def results_markdown(rows: list[dict], command: str, budget_rows: list[dict] = (
     lines += ["## Every run group", "",
              "| task | dataset | method | demos | seeds | gradient steps | **L10 % of demonstrator** (seeds) | "
              "paper % | within-run std % | final return | % (last) | % (last 3) | % (best) | % (final policy, re-scored) | "
-             "D4RL-normalised | reward Pearson |",
-             "|" + "---|" * 16]
+             "D4RL-normalised | reward Pearson | world-model fits |",
+             "|" + "---|" * 17]
     if not rows:
-        lines.append("| (no run summaries yet) |" + " |" * 15)
+        lines.append("| (no run summaries yet) |" + " |" * 16)
     for r in rows:
         best, last3, rescored = ("–" if r[k] is None else f"{r[k]:.1f}"
                                  for k in ("best_percent_mean", "last3_percent_mean", "rescored_percent_mean"))
@@ -298,7 +321,8 @@ def results_markdown(rows: list[dict], command: str, budget_rows: list[dict] = (
                      f"{'–' if paper is None else f'{paper:.0f}'} | {within} | "
                      f"{_fmt(r['final_mean'], r['final_std'])} | "
                      f"{_fmt(r['percent_mean'], r['percent_std'])} | {last3} | {best} | {rescored} | "
-                     f"{_fmt(r['d4rl_mean'], r['d4rl_std'])} | {_fmt(r['pearson_mean'], r['pearson_std'], 2)} |")
+                     f"{_fmt(r['d4rl_mean'], r['d4rl_std'])} | {_fmt(r['pearson_mean'], r['pearson_std'], 2)} | "
+                     f"{_fits_cell(r)} |")
     lines += transfer_table(rows) + recovery_table(rows)
     label = {"method": "method", "num_demos": "demos"}
     for title, lead, rows_at, by, note in (
