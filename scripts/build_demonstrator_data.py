@@ -7,6 +7,7 @@ and a ``demos`` folder of deterministic demonstrator episodes, in the local TED 
 (``torchrl_mlirl.demonstrator_data``), and prints the ``train_mlirl.py`` command that learns from them:
 
     python scripts/build_demonstrator_data.py --env-id Swimmer-v5 --out data/swimmer --sac-frames 300000
+    # the SAC's own settings: --sac-set gamma=0.999 num_cells=[64,64] (any OnlineSACConfig field)
     python scripts/train_mlirl.py --env-id Swimmer-v5 --dataset data/swimmer/medium-expert \\
         --demos data/swimmer/demos --num-demos 5
 
@@ -35,8 +36,13 @@ def main(argv=None) -> int:
     p.add_argument("--demos", type=int, default=10, help="deterministic demonstrator episodes in demos/")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
+    p.add_argument("--sac-set", nargs="*", default=[], metavar="KEY=VALUE",
+                   help="OnlineSACConfig overrides for the demonstrator's SAC, e.g. gamma=0.999 num_cells=[64,64]")
     a = p.parse_args(argv)
 
+    import dataclasses
+
+    from torchrl_mlirl.config import parse_overrides
     from torchrl_mlirl.demonstrator_data import DemonstratorDataConfig, build_demonstrator_data
     from torchrl_mlirl.tasks import get_task
     from torchrl_mlirl.trainers.sac import OnlineSACConfig
@@ -45,8 +51,17 @@ def main(argv=None) -> int:
         spec = get_task(a.env_id)
     except ValueError as e:
         raise SystemExit(f"--env-id: {e}") from None
-    sac = OnlineSACConfig(eval_every=a.sac_eval_every, eval_episodes=a.sac_eval_episodes, eval_every_near_target=None,
-                          num_threads=a.threads)
+    fields = {f.name for f in dataclasses.fields(OnlineSACConfig)}
+    try:
+        extra = parse_overrides(a.sac_set)
+    except ValueError as e:
+        raise SystemExit(f"--sac-set: {e}") from None
+    unknown = sorted(set(extra) - fields)
+    if unknown:
+        raise SystemExit(f"--sac-set: unknown OnlineSACConfig fields {unknown}; known: {sorted(fields)}")
+    extra = {k: tuple(v) if isinstance(v, list) else v for k, v in extra.items()}
+    sac = OnlineSACConfig(**{"eval_every": a.sac_eval_every, "eval_episodes": a.sac_eval_episodes,
+                             "eval_every_near_target": None, "num_threads": a.threads, **extra})
     cfg = DemonstratorDataConfig(sac_frames=a.sac_frames, expert_size=a.expert_size, medium_size=a.medium_size,
                                  medium_fraction=a.medium_fraction, num_demos=a.demos, seed=a.seed, sac=sac)
     try:

@@ -89,10 +89,13 @@ def test_build_demonstrator_data_cli(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(dd, "build_demonstrator_data", fake)
     out = str(tmp_path / "sw")
     assert build_demonstrator_data.main(["--env-id", "Swimmer-v5", "--out", out, "--sac-frames", "1234",
-                                         "--expert-size", "10", "--demos", "3", "--threads", "1"]) == 0
+                                         "--expert-size", "10", "--demos", "3", "--threads", "1",
+                                         "--sac-set", "gamma=0.999", "num_cells=[64,64]"]) == 0
     cfg = seen["cfg"]
     assert seen["task"] == "Swimmer-v5" and cfg.sac_frames == 1234 and cfg.expert_size == 10 and cfg.num_demos == 3
-    assert cfg.sac.num_threads == 1
+    assert (cfg.sac.num_threads, cfg.sac.gamma, cfg.sac.num_cells) == (1, 0.999, (64, 64))
+    with pytest.raises(SystemExit, match=r"unknown OnlineSACConfig fields \['gama'\]"):
+        build_demonstrator_data.main(["--env-id", "Swimmer-v5", "--out", out, "--sac-set", "gama=0.9"])
     printed = capsys.readouterr().out
     assert f"--env-id Swimmer-v5 --dataset {out}/medium-expert --demos {out}/demos --num-demos 3" in printed
     with pytest.raises(SystemExit, match="Swimmer"):
