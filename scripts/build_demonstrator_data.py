@@ -40,9 +40,7 @@ def main(argv=None) -> int:
                    help="OnlineSACConfig overrides for the demonstrator's SAC, e.g. gamma=0.999 num_cells=[64,64]")
     a = p.parse_args(argv)
 
-    import dataclasses
-
-    from torchrl_mlirl.config import parse_overrides
+    from torchrl_mlirl.config import config_from, parse_overrides
     from torchrl_mlirl.demonstrator_data import DemonstratorDataConfig, build_demonstrator_data
     from torchrl_mlirl.tasks import get_task
     from torchrl_mlirl.trainers.sac import OnlineSACConfig
@@ -51,17 +49,12 @@ def main(argv=None) -> int:
         spec = get_task(a.env_id)
     except ValueError as e:
         raise SystemExit(f"--env-id: {e}") from None
-    fields = {f.name for f in dataclasses.fields(OnlineSACConfig)}
     try:
-        extra = parse_overrides(a.sac_set)
+        sac = config_from(OnlineSACConfig, {"eval_every": a.sac_eval_every, "eval_episodes": a.sac_eval_episodes,
+                                            "eval_every_near_target": None, "num_threads": a.threads,
+                                            **parse_overrides(a.sac_set)}, "OnlineSACConfig fields")
     except ValueError as e:
         raise SystemExit(f"--sac-set: {e}") from None
-    unknown = sorted(set(extra) - fields)
-    if unknown:
-        raise SystemExit(f"--sac-set: unknown OnlineSACConfig fields {unknown}; known: {sorted(fields)}")
-    extra = {k: tuple(v) if isinstance(v, list) else v for k, v in extra.items()}
-    sac = OnlineSACConfig(**{"eval_every": a.sac_eval_every, "eval_episodes": a.sac_eval_episodes,
-                             "eval_every_near_target": None, "num_threads": a.threads, **extra})
     cfg = DemonstratorDataConfig(sac_frames=a.sac_frames, expert_size=a.expert_size, medium_size=a.medium_size,
                                  medium_fraction=a.medium_fraction, num_demos=a.demos, seed=a.seed, sac=sac)
     try:

@@ -257,21 +257,29 @@ def load_config(task: str, dataset_type: str, overrides: dict[str, Any] | None =
     elif path is not None:
         raise FileNotFoundError(f"no config file {file}")
     values.update(overrides or {})
-    known = {f.name: f for f in fields(MLIRLConfig)}
-    check_fields(values, known, "config")
-    for name, v in values.items():
-        if isinstance(v, list):
-            values[name] = tuple(v)
-    return MLIRLConfig(**values)
+    return config_from(MLIRLConfig, values)
+
+
+def config_from(cls, values: dict[str, Any], what: str = "config keys"):
+    """``cls(**values)`` for a config dataclass, from JSON-like values (a file, ``parse_overrides``): lists become
+    tuples, and keys that are not fields raise a ``ValueError`` naming them, ``unknown <what> [...]`` (a renamed
+    one with its new name).
+
+    >>> from torchrl_mlirl.trainers.sac import OnlineSACConfig
+    >>> config_from(OnlineSACConfig, {"num_cells": [64, 64]}).num_cells
+    (64, 64)
+    """
+    check_fields(values, {f.name for f in fields(cls)}, what)
+    return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in values.items()})
 
 
 def check_fields(values: dict[str, Any], known, what: str) -> None:
     """Raise a ``ValueError`` naming the keys of ``values`` that are not in ``known`` (a renamed one with its
-    new name)."""
+    new name), as ``unknown <what> [...]``."""
     unknown = sorted(set(values) - set(known))
     if unknown:
         renamed = [f"{k} is now {RENAMED_FIELDS[k]}" for k in unknown if k in RENAMED_FIELDS]
-        raise ValueError(f"unknown {what} keys {unknown}" + (f" ({'; '.join(renamed)})" if renamed else ""))
+        raise ValueError(f"unknown {what} {unknown}" + (f" ({'; '.join(renamed)})" if renamed else ""))
 
 
 # ---------------------------------------------------------------------------------------------- a run's config

@@ -163,9 +163,8 @@ def load_actor(run: str | os.PathLike, task: str | None = None, which: str = "fi
         torch.Size([4, 3])
     """
     from .modules import make_sac_actor
-    from .tasks import get_task
 
-    ckpt, ck, config = _read_run(run, task)
+    ckpt, ck, config, spec = _read_run(run, task)
     loss_state = ck.get("sac_loss", ck.get("loss"))
     if loss_state is None:
         raise ValueError(f"{ckpt} holds no loss state ('sac_loss' or 'loss'): not a checkpoint of this library")
@@ -173,7 +172,6 @@ def load_actor(run: str | os.PathLike, task: str | None = None, which: str = "fi
     weights = {k[len(prefix):]: v for k, v in loss_state.items() if k.startswith(prefix)}
     if not weights:
         raise ValueError(f"{ckpt}: no actor parameters (keys {prefix}*) in its loss state")
-    spec = get_task(config["task"])
     actor = make_sac_actor(spec.obs_dim, spec.act_dim, tuple(config.get("num_cells", (256, 256, 256))))
     if which not in ("final", "selected"):
         raise ValueError(f"which must be 'final' or 'selected', got {which!r}")
@@ -184,12 +182,7 @@ def load_actor(run: str | os.PathLike, task: str | None = None, which: str = "fi
         weights = ck["selected_policy"]
     elif "actor_ema" in ck:
         weights = ck["actor_ema"]
-    try:
-        actor.load_state_dict(weights)
-    except RuntimeError as e:
-        raise ValueError(f"{ckpt}: its actor does not match task {spec.name!r} (obs {spec.obs_dim}, act "
-                         f"{spec.act_dim}) and num_cells {config.get('num_cells')}: {e}") from None
-    return actor.eval(), config
+    return _restored(actor, weights, "actor", "num_cells", ckpt, config, spec), config
 
 
 def load_reward(run: str | os.PathLike, task: str | None = None) -> tuple[torch.nn.Module, dict]:
@@ -214,28 +207,23 @@ def load_reward(run: str | os.PathLike, task: str | None = None) -> tuple[torch.
         torch.Size([4, 1])
     """
     from .modules import make_reward_model
-    from .tasks import get_task
 
-    ckpt, ck, config = _read_run(run, task)
+    ckpt, ck, config, spec = _read_run(run, task)
     if "reward" not in ck or config.get("method") == "oracle":  # the oracle's r_θ is never trained
         raise ValueError(f"{ckpt}: a {config.get('method', 'baseline')} run holds no learned reward (ML-IRL, CLARE "
                          "and transfer runs do)")
-    spec = get_task(config["task"])
     reward = make_reward_model(spec.obs_dim, spec.act_dim, tuple(config.get("reward_hidden", (256, 256))),
                                output_clamp=config.get("reward_clamp"),
                                output_activation=config.get("reward_output"))
-    try:
-        reward.load_state_dict(ck["reward"])
-    except RuntimeError as e:
-        raise ValueError(f"{ckpt}: its reward does not match task {spec.name!r} (obs {spec.obs_dim}, act "
-                         f"{spec.act_dim}) and reward_hidden {config.get('reward_hidden')}: {e}") from None
-    return reward.eval(), config
+    return _restored(reward, ck["reward"], "reward", "reward_hidden", ckpt, config, spec), config
 
 
-def _read_run(run: str | os.PathLike, task: str | None) -> tuple[Path, dict, dict]:
-    """``(checkpoint file, its contents, the run's config under today's field names)`` of a run folder or
-    checkpoint file; the config comes from the checkpoint, else ``summary.json`` beside it; ``task`` overrides."""
+def _read_run(run: str | os.PathLike, task: str | None) -> tuple[Path, dict, dict, object]:
+    """``(checkpoint file, its contents, the run's config under today's field names, its task's spec)`` of a run
+    folder or checkpoint file; the config comes from the checkpoint, else ``summary.json`` beside it; ``task``
+    overrides."""
     from .checkpoint import safe_load
+    from .tasks import get_task
 
     path = Path(run)
     ckpt = path / "checkpoint.pt" if path.is_dir() else path
@@ -250,4 +238,16 @@ def _read_run(run: str | os.PathLike, task: str | None) -> tuple[Path, dict, dic
         config["task"] = task
     if "task" not in config:
         raise ValueError(f"{ckpt}: the run's config (checkpoint or summary.json) is missing; pass task=")
-    return ckpt, ck, config
+    return ckpt, ck, config, get_task(config["task"])
+
+
+def _restored(module: torch.nn.Module, weights: dict, name: str, widths: str, ckpt: Path, config: dict,
+              spec) -> torch.nn.Module:
+    """``module`` with ``weights`` loaded, in eval mode; weights of another shape raise a ``ValueError`` naming the
+    task's sizes and the config's ``widths`` field."""
+    try:
+        module.load_state_dict(weights)
+    except RuntimeError as e:
+        raise ValueError(f"{ckpt}: its {name} does not match task {spec.name!r} (obs {spec.obs_dim}, act "
+                         f"{spec.act_dim}) and {widths} {config.get(widths)}: {e}") from None
+    return module.eval()

@@ -90,7 +90,7 @@ def aggregate(summaries: list[dict]) -> list[dict]:
         row["reward_from"] = sorted({Path(r["config"]["reward_path"]).parent.name for r in runs
                                      if r.get("config", {}).get("reward_path")})
         # the world-model fits the group's seeds trained in (seed of each fit: model_seed, else the run's seed)
-        row["model_fits"] = sorted({_fit_seed(r) for r in runs if _fit_seed(r) is not None})
+        row["model_fits"] = sorted({s for s in map(_fit_seed, runs) if s is not None})
         rows.append(row)
     return rows
 
