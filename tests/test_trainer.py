@@ -326,3 +326,31 @@ def test_reward_std_fixes_the_spread_the_policy_sees(parts, tmp_path):
     plain.close()
     with pytest.raises(ValueError, match="reward_std must be a positive number"):
         make(parts, tmp_path / "bad", reward_std=0.0)
+
+
+def test_cosine_lr_schedule_follows_the_budget(parts, tmp_path):
+    """``lr_schedule="cosine"``: each iteration's SAC learning rate is ``lr · lr_factor`` of the configured budget
+    (logged as ``sac_lr``), on the same curve after a resume; the budget of such a run cannot be changed on resume;
+    an unknown schedule is refused by name."""
+    from torchrl_mlirl.optim import lr_factor
+
+    tr = make(parts, tmp_path / "cos", lr_schedule="cosine", lr_final_fraction=0.1, num_iters=4)
+    tr.train(num_iters=2)  # a shorter call does not move the curve: it is the config's budget that sets it
+    tr.close()
+    lr = tr.cfg.lr
+    assert tr.sac_optim.param_groups[0]["lr"] == pytest.approx(lr * (0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi / 4))))
+    resumed = make(parts, tmp_path / "cos", lr_schedule="cosine", lr_final_fraction=0.1, num_iters=4)
+    resumed.train()
+    resumed.close()
+    logged = [float(line.split(",")[1]) for line in
+              (tmp_path / "cos" / "mlirl" / "scalars" / "sac_lr.csv").read_text().split()]
+    assert logged == pytest.approx([lr * lr_factor("cosine", i, 4, 0.1) for i in range(4)])
+    assert logged[-1] < 0.3 * lr and all(a > b for a, b in zip(logged, logged[1:]))
+    with pytest.raises(ValueError, match=r"num_iters: 4 there, 6 now.*lr_schedule's curve"):
+        make(parts, tmp_path / "cos", lr_schedule="cosine", lr_final_fraction=0.1, num_iters=6)
+    with pytest.raises(ValueError, match="unknown lr_schedule 'linear'"):
+        make(parts, tmp_path / "bad", lr_schedule="linear")
+    constant = make(parts, tmp_path / "const", num_iters=1)
+    constant.run_iteration()
+    constant.close()
+    assert constant.sac_optim.param_groups[0]["lr"] == lr

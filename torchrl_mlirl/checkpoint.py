@@ -144,18 +144,28 @@ def check_resume_config(saved: dict | None, current: dict, path: str | os.PathLi
 settings (only the run length and the evaluation, logging and checkpoint cadence may change) or start over in \
 another workdir (train_mlirl.py: --no-resume)
         >>> check_resume_config({"lr": 1e-3}, {"lr": 1e-3, "new_field": 0}, "ck.pt", defaults={"new_field": 0})
+        >>> check_resume_config({"lr_schedule": "cosine", "num_iters": 100}, {"lr_schedule": "cosine", "num_iters": 300},
+        ...                     "ck.pt")  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        ...
+        ValueError: ck.pt was written with other settings (num_iters: 100 there, 300 now); ...
     """
     if saved is None:
         return
     current = json.loads(json.dumps(current))  # tuples → lists, as in a saved config
     added = {k: v for k, v in json.loads(json.dumps(defaults or {})).items() if k not in saved}
     saved = {**added, **json.loads(json.dumps(saved))}
+    # under an annealed learning rate (lr_schedule) the budget shapes every update, not only the run's length
+    annealed = saved.get("lr_schedule", "constant") != "constant" or current.get("lr_schedule", "constant") != "constant"
+    resumable = RESUMABLE_CHANGES - {"num_iters"} if annealed else RESUMABLE_CHANGES
     diff = [f"{k}: {saved.get(k)!r} there, {current.get(k)!r} now" for k in sorted(saved.keys() | current.keys())
-            if k not in RESUMABLE_CHANGES and saved.get(k) != current.get(k)]
+            if k not in resumable and saved.get(k) != current.get(k)]
     if diff:
+        may = ("the evaluation, logging and checkpoint cadence may change; the run length may not, as it sets the "
+               "lr_schedule's curve" if annealed else "the run length and the evaluation, logging and checkpoint "
+               "cadence may change")
         raise ValueError(f"{path} was written with other settings ({'; '.join(diff)}); resume with the same "
-                         "settings (only the run length and the evaluation, logging and checkpoint cadence may "
-                         "change) or start over in another workdir (train_mlirl.py: --no-resume)")
+                         f"settings (only {may}) or start over in another workdir (train_mlirl.py: --no-resume)")
 
 
 def safe_load(path: str | os.PathLike) -> Any:

@@ -81,7 +81,14 @@ class MLIRLConfig:
     """Share of real dataset transitions in each SAC minibatch (relabelled with r_θ; the true reward is never
     used)."""
     lr: float = 3e-4
-    """Adam learning rate of actor, critics and temperature."""
+    """Adam learning rate of actor, critics and temperature (at the start of the run; see ``lr_schedule``)."""
+    lr_schedule: str = "constant"
+    """How that learning rate moves over the run's budget of ``num_iters`` iterations: ``"constant"``, or
+    ``"cosine"``, a half cosine from ``lr`` down to ``lr · lr_final_fraction`` at the end of the budget, set at the
+    start of each iteration (``optim.lr_factor``). Annealing shrinks how far the policy moves between the final
+    window's evaluations; the reward optimiser keeps ``reward_lr``."""
+    lr_final_fraction: float = 0.0
+    """With ``lr_schedule="cosine"``: the learning rate at the end of the budget, as a fraction of ``lr``."""
     gamma: float = 0.99
     """Discount of SAC."""
     tau: float = 0.005

@@ -71,7 +71,7 @@ from ..loggers import log_metrics, make_logger
 from ..metrics import pearson, spearman
 from ..modules import GaussianEnsemble, make_qvalue, make_reward_model, make_sac_actor, resolve_termination
 from ..objectives import CLARERewardLoss, MLIRLRewardLoss, clare_weights
-from ..optim import adam
+from ..optim import adam, lr_factor
 from ..protocol import is_eval_iteration
 from ..tasks import get_task
 from .sac import compile_loss, sac_step
@@ -151,6 +151,7 @@ class MLIRLTrainer:
             raise ValueError("reward_estimator='trajectory' sums r_θ along trajectories, and reward_agent_source="
                              "'buffer' samples unordered model transitions: use reward_agent_source='rollouts' or "
                              "reward_estimator='mean'")
+        lr_factor(cfg.lr_schedule, 0, cfg.num_iters, cfg.lr_final_fraction)  # raises on an unknown schedule
         if cfg.reward_std is not None and not (math.isfinite(cfg.reward_std) and cfg.reward_std > 0):
             raise ValueError(f"reward_std must be a positive number or None, got {cfg.reward_std!r}")
         self.method = cfg.method
@@ -457,12 +458,16 @@ class MLIRLTrainer:
         updates on mixed minibatches, and (every ``reward_every`` iterations) the reward phase. Returns its logs."""
         cfg, st = self.cfg, self.state
         t0 = time.perf_counter()
+        # the SAC learning rate of this iteration, from the budget in the config (not a train(num_iters) override)
+        lr = cfg.lr * lr_factor(cfg.lr_schedule, st["iteration"], cfg.num_iters, cfg.lr_final_fraction)
+        for group in self.sac_optim.param_groups:
+            group["lr"] = lr
         data = self.collect()
         # model_reward: the mean per-step reward SAC sees on these rollouts (r_θ − λ·U; the oracle's: r − λ·U). In a
         # task that terminates, a policy whose reward is below 0 gains by ending its episode: near 0, it swings.
         logs = {"model_done_rate": float(data["next", "done"].float().mean()),
                 "model_penalty": float(data["next", "penalty"].mean()),
-                "model_reward": float(data["next", "reward"].mean())}
+                "model_reward": float(data["next", "reward"].mean()), "sac_lr": lr}
         # a broken world model (NaN/inf weights, a diverged fit) ends every rollout at once; the model env hides its
         # NaN states, so SAC would train silently on one-step episodes: stop here instead. (The share that ended
         # counts from 200 rollouts on: a tiny test model ends ~80% of 64 at once.)
