@@ -67,6 +67,24 @@ def test_builder_rebuilds_medium_from_the_saved_policy_without_sac(experts_dir, 
     a, b = load_transitions(cache / "hopper" / "medium"), load_transitions(fresh / "hopper" / "medium")
     assert torch.equal(a["action"], b["action"]) and torch.equal(a["next", "reward"], b["next", "reward"])
     assert m["datasets"]["medium-expert"]["size"] == 2100
+    # medium-replay later, on its own: the SAC run is redone for its buffer, and the policy that made medium stays
+    policy = fresh / "hopper" / "sac" / "medium_policy.pt"
+    before, stamp = policy.read_bytes(), os.path.getmtime(fresh / "hopper" / "medium" / "info.json")
+    m = build_task("hopper", experts_dir, fresh, tiny_build_config(stages=("medium-replay",)))
+    replay = m["datasets"]["medium-replay"]
+    assert policy.read_bytes() == before and os.path.getmtime(fresh / "hopper" / "medium" / "info.json") == stamp
+    assert replay["same_run_as_medium"] is True  # same seeds, same machine: the run reproduces medium's policy
+    assert replay["size"] == replay["sac_frames"] > 0 and m["medium_policy"]["source"] == str(man / "hopper_medium_policy.pt")
+    # a medium dataset from another policy: the replay is built, the mismatch said and recorded
+    other = tmp_path / "other"
+    weights = torch.load(man / "hopper_medium_policy.pt", weights_only=True)
+    torch.save({k: v + 0.01 for k, v in weights.items()}, tmp_path / "hopper_medium_policy.pt")
+    build_task("hopper", experts_dir, other, tiny_build_config(stages=("medium",), medium_policy=str(tmp_path)))
+    with pytest.warns(UserWarning, match="stopped at a policy other than the one that made the medium dataset"):
+        m = build_task("hopper", experts_dir, other, tiny_build_config(stages=("medium-replay",)))
+    assert m["datasets"]["medium-replay"]["same_run_as_medium"] is False
+    kept = torch.load(other / "hopper" / "sac" / "medium_policy.pt", weights_only=True)
+    assert all(torch.equal(kept[k], weights[k] + 0.01) for k in weights)
     with pytest.raises(ValueError, match="does not fit the SAC actor of Walker2d-v5"):
         build_task("walker2d", experts_dir, tmp_path / "w", tiny_build_config(
             stages=("medium",), medium_policy=str(man / "hopper_medium_policy.pt")))

@@ -19,7 +19,8 @@ The SAC run is the expensive stage (hours on 2 cores); its product, the medium a
 builder copies it next to the manifest as ``<task>_medium_policy.pt`` (a ``state_dict``, loaded with
 ``weights_only=True``), and ``BuildConfig.medium_policy`` rolls out such a file instead of training SAC, so that
 ``medium`` and ``medium-expert`` are rebuilt in minutes on a fresh machine (``medium-replay``, the SAC run's replay
-buffer, needs the SAC run itself). Rollouts seed torch's RNG from their env seed, so a rebuild from the same policy
+buffer, needs the SAC run itself: built later, next to such a ``medium``, it keeps the policy that made ``medium``
+and records whether the redone run reproduced it, ``same_run_as_medium``). Rollouts seed torch's RNG from their env seed, so a rebuild from the same policy
 file reproduces the same data.
 
 Seeds: dataset episodes use env seeds ``>= DATASET_SEED_BASE`` (``torchrl_mlirl.data.build``), disjoint from the
@@ -194,6 +195,10 @@ def build_task(
             save_manifest()
         elif not (dataset_exists(root / "medium-replay") and (sac_dir / "medium_policy.pt").exists()):
             t0 = time.perf_counter()
+            # medium-replay alone, next to a medium dataset already rolled out from a recorded policy: the SAC run
+            # is redone for its replay buffer, and the recorded policy (which made medium) stays as it is
+            kept = (torch.load(sac_dir / "medium_policy.pt", weights_only=True)
+                    if dataset_exists(root / "medium") and (sac_dir / "medium_policy.pt").exists() else None)
             trainer = OnlineSACTrainer(spec.name, sac_cfg, sac_dir)
             st = trainer.train()
             if not st["reached_target"]:
@@ -204,17 +209,26 @@ def build_task(
                     f"sac_total_frames and rerun (it resumes from {sac_dir / 'checkpoint.pt'})"
                 )
             weights = trainer.actor.state_dict()
-            atomic_save(weights, sac_dir / "medium_policy.pt")
-            if manifest_dir is not None:
-                atomic_save(weights, Path(manifest_dir) / f"{spec.name}_medium_policy.pt")
             last = st["history"][-1]
-            if last.get("overshoot"):
-                warnings.warn(f"{spec.name}: the medium policy's confirmed return {last['confirmed_return']:.1f} "
-                              f"is above the target {target:.1f} + {100 * sac_cfg.target_tolerance:.0f}%: "
-                              "evaluate more often (--sac-eval-every-near-target) and rebuild", stacklevel=2)
-            manifest["medium_policy"] = {"target_return": target, "expert_return": expert_ret, **last,
-                                         "sac_frames": st["frames"], "sac_updates": st["updates"],
-                                         "eval_history": st["history"]}
+            run = {"sac_frames": st["frames"], "sac_updates": st["updates"], "eval_history": st["history"]}
+            if kept is None:
+                atomic_save(weights, sac_dir / "medium_policy.pt")
+                if manifest_dir is not None:
+                    atomic_save(weights, Path(manifest_dir) / f"{spec.name}_medium_policy.pt")
+                if last.get("overshoot"):
+                    warnings.warn(f"{spec.name}: the medium policy's confirmed return {last['confirmed_return']:.1f} "
+                                  f"is above the target {target:.1f} + {100 * sac_cfg.target_tolerance:.0f}%: "
+                                  "evaluate more often (--sac-eval-every-near-target) and rebuild", stacklevel=2)
+                manifest["medium_policy"] = {"target_return": target, "expert_return": expert_ret, **last, **run}
+                replay_run = {}
+            else:
+                same = kept.keys() == weights.keys() and all(torch.equal(kept[k], weights[k]) for k in kept)
+                replay_run = {"same_run_as_medium": same, **run, "stop_evaluation": last}
+                if not same:
+                    warnings.warn(f"{spec.name}: the SAC run redone for medium-replay stopped at a policy other than "
+                                  f"the one that made the medium dataset ({sac_dir / 'medium_policy.pt'}, kept): "
+                                  "medium-replay is the replay buffer of a run like medium's, not of the same run "
+                                  "(manifest: same_run_as_medium false)", stacklevel=2)
             manifest["stages"]["sac"] = {"wall_clock_s": st["wall_clock_s"],
                                          "session_wall_clock_s": time.perf_counter() - t0}
             if not dataset_exists(root / "medium-replay"):
@@ -222,7 +236,7 @@ def build_task(
                 td["episode"] = episode_ids(td["next", "done"])
                 eps = episodes_from(td)
                 info = {"task": spec.name, "dataset": "medium-replay", "size": td.shape[0],
-                        "policy": "SAC replay buffer", **episode_stats(eps)}
+                        "policy": "SAC replay buffer", **episode_stats(eps), **replay_run}
                 write_dataset(td, root / "medium-replay", {**info, "episodes": eps})
                 manifest["datasets"]["medium-replay"] = info
             save_manifest()
@@ -269,6 +283,12 @@ def datasets_table(manifest_dir: str | os.PathLike) -> str:
                          f"{mp['expert_return']:.1f})"
                          + (f"; the medium dataset's episodes average {got:.1f} "
                             f"({100 * got / mp['target_return']:.0f}% of the target)" if got is not None else ""))
+        replay = m.get("datasets", {}).get("medium-replay", {})
+        if "same_run_as_medium" in replay:
+            notes.append(f"- {m['task']}: medium-replay was built later, from the SAC run redone ({replay['sac_frames']} "
+                         "steps): " + ("it reproduced the policy that made medium, bit for bit" if replay["same_run_as_medium"]
+                                       else "it stopped at another policy than the one that made medium (kept), so "
+                                            "medium-replay is the buffer of a run like medium's, not of the same run"))
     return "\n".join(rows + [""] + notes) + "\n"
 
 
