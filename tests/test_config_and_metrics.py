@@ -3,7 +3,7 @@ import json
 import pytest
 import torch
 
-from torchrl_mlirl.config import CONFIG_DIR, MLIRLConfig, load_config
+from torchrl_mlirl.config import CONFIG_DIR, MLIRLConfig, load_config, run_config
 from torchrl_mlirl.envs.termination import get_termination_fn
 from torchrl_mlirl.metrics import pearson, spearman
 from torchrl_mlirl.tasks import get_task
@@ -28,6 +28,17 @@ def test_reference_table_values():
     w = load_config("walker2d", "medium-expert")  # adopted: benchmarks/stability, walker2d-oracle fit150_real05_critic_ln
     assert (w.num_members, w.model_max_epochs, w.real_ratio, w.critic_layer_norm) == (7, 150, 0.5, True)
     assert (w.horizon, w.penalty_coef, w.penalty) == (37, 0.99, "ensemble_std")
+    # the table's settings: per task the budget and world-model fit the stability groups measured, one fit shared by
+    # the seeds (model_seed 0); BC and the other baselines get the same budget in gradient steps
+    for task, budget, epochs in (("hopper", 50, 40), ("walker2d", 50, 150), ("halfcheetah", 150, 40)):
+        for ds in ("medium", "medium-replay", "medium-expert"):
+            c = load_config(task, ds)
+            assert (c.num_iters, c.model_max_epochs, c.model_seed) == (budget, epochs, 0), (task, ds)
+            assert c.num_iters * c.sac_updates_per_iter <= 300_000  # the cap
+            assert run_config("bc", task, ds).num_steps == run_config("valuedice", task, ds).num_steps == budget * 1000
+    h = load_config("hopper", "medium-expert")  # the hopper-mlirl trajectory_estimator row's setting
+    assert (h.num_members, h.real_ratio, h.critic_layer_norm, h.reward_estimator) == (7, 0.5, True, "trajectory")
+    assert run_config("bc", "hopper", "medium-expert", overrides={"num_steps": 7}).num_steps == 7
 
 
 def test_overrides_and_unknown_keys(tmp_path):

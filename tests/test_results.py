@@ -1,10 +1,12 @@
+import dataclasses
 import json
 import sys
 from pathlib import Path
 
 import pytest
 
-from torchrl_mlirl.results import aggregate, compare_at_step, load_summaries, results_markdown
+from torchrl_mlirl.config import run_config
+from torchrl_mlirl.results import aggregate, compare_at_step, load_summaries, results_markdown, setting_diff
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -13,7 +15,7 @@ def run(task, method, seed, final, best, demos=5):
     return {"task": task, "dataset": "medium-expert", "method": method, "num_demos": demos, "seed": seed,
             "final_return": final, "best_return": best, "demonstrator_return": 1000.0,
             "percent_of_demonstrator": final / 10, "d4rl_normalized": final / 11, "reward_pearson": None,
-            "last_k_mean": final - 100,
+            "last_k_mean": final - 100, "setting_diff": [],  # a run of its cell's current setting (is_current)
             **({"sac_updates": 0, "gradient_steps": 3000} if method == "bc" else {"sac_updates": 100_000})}
 
 
@@ -59,26 +61,42 @@ def test_script_writes_table_and_charts(tmp_path):
     scored = {**run("hopper", "mlirl", 0, 800, 900), "l10_percent_of_demonstrator": 75.0, "l10_within_std": 50.0,
               "reward_pearson": 0.6, "reward_spearman_expert": 0.5, "reward_spearman_dataset": 0.25,
               "curve": [{"sac_updates": 100_000, "percent_of_demonstrator": 80.0, "reward_pearson_dataset": 0.4}]}
-    for i, r in enumerate([scored, run("walker2d", "bc", 0, 300, 400)]):
+    def config(method, task, seed, **over):  # a run's recorded config: its cell's current one, or not
+        return {"config": {**json.loads(json.dumps(dataclasses.asdict(run_config(method, task, "medium-expert",
+                                                                                  seed)))), **over}}
+
+    scored.update(config("mlirl", "hopper", 0))
+    earlier = {**run("hopper", "mlirl", 1, 100, 100), **config("mlirl", "hopper", 1, lr=1.0), "setting_diff": ["x"]}
+    for i, r in enumerate([scored, {**run("walker2d", "bc", 0, 300, 400), **config("bc", "walker2d", 0)}, earlier]):
         (res / f"r{i}.json").write_text(json.dumps(r))
     (res / "quickstart.json").write_text(json.dumps({"task": "InvertedPendulum-v5"}))  # not a run summary
     (res / "r0.eval.json").write_text(json.dumps({"task": "hopper", "return_mean": 650.0, "num_episodes": 20}))
-    assert len(load_summaries(res)) == 2
-    assert aggregate_results.main(["--results", str(res), "--out", str(tmp_path / "RESULTS.md")]) == 0
+    assert len(load_summaries(res)) == 3
+    also = tmp_path / "ablations" / "group" / "row"  # elsewhere: a current run counts, an earlier-setting one not
+    also.mkdir(parents=True)
+    (also / "s2.json").write_text(json.dumps({**run("hopper", "mlirl", 2, 700, 800), "l10_percent_of_demonstrator": 85.0,
+                                              **config("mlirl", "hopper", 2)}))
+    (also / "s3.json").write_text(json.dumps({**run("hopper", "mlirl", 3, 0, 0), **config("mlirl", "hopper", 3, lr=2.0)}))
+    assert aggregate_results.main(["--results", str(res), "--out", str(tmp_path / "RESULTS.md"),
+                                   "--also", str(tmp_path / "ablations")]) == 0
     md = (tmp_path / "RESULTS.md").read_text()
     # L10 (the headline) with the seeds that have it, and the within-run std (50 of a 1000 demonstrator: 5%)
-    assert ("| hopper | medium-expert | mlirl | 5 | 1 (0) | 100,000 | 75.0 ± 0.0 (0) | 95 | 5.0 | 800.0 ± 0.0 | 80.0 ± 0.0 "
-            "| 70.0 | 90.0 | 65.0 (20 ep.) |") in md
-    assert "| walker2d | medium-expert | bc | 5 | 1 (0) | 3,000 | – | 43 | – | 300.0 ± 0.0 | 30.0 ± 0.0 | 20.0 | 40.0 | – |" in md
+    assert ("| hopper | medium-expert | mlirl | 5 | current | 2 (0, 2) | 100,000 | 80.0 ± 5.0 (0, 2) | 95 | 5.0 | "
+            "750.0 ± 50.0 | 75.0 ± 5.0 | 65.0 | 85.0 | 65.0 (20 ep.) |") in md
+    assert ("| walker2d | medium-expert | bc | 5 | current | 1 (0) | 3,000 | – | 43 | – | 300.0 ± 0.0 | 30.0 ± 0.0 | "
+            "20.0 | 40.0 | – |") in md
+    # the run of another setting: its own group, with the field it differs in (a file's setting_diff is not read)
+    assert "| hopper | medium-expert | mlirl | 5 | earlier: lr | 1 (1) | 100,000 |" in md
+    assert "earlier: lr | 1 (3)" not in md and "(1, 3)" not in md
     # the paper's layout: one line per cell, ML-IRL's L10 with its seed count and the paper's figure, BC without
     # an L10 score ('–'), the paper's ML-IRL figure of a cell that has no run of it
     assert "## The paper's table, 5 demos" in md
-    assert "| hopper | medium-expert | 95 | **75.0 ± 0.0** (1) [95] | – | – | – | – | – | – | " in md
+    assert "| hopper | medium-expert | 95 | **80.0 ± 5.0** (2) [95] | – | – | – | – | – | – | " in md
     assert "| walker2d | medium-expert | 78 | – | – | – | – | – | – | – | – | – | – |" in md
     # reward recovery: the runs that have correlations (BC has none); a field the summary lacks is read from its
     # final evaluation
     recovery = md.split("## Reward recovery")[1]
-    assert "| hopper | medium-expert | mlirl | 5 | 0 | 0.60 ± 0.00 | 0.50 ± 0.00 | 0.40 ± 0.00 | 0.25 ± 0.00 |" in recovery
+    assert "| hopper | medium-expert | mlirl | 5 | 0, 2 | 0.60 ± 0.00 | 0.50 ± 0.00 | 0.40 ± 0.00 | 0.25 ± 0.00 |" in recovery
     assert "| bc |" not in recovery
     plots = tmp_path / "plots"  # beside RESULTS.md
     assert (plots / "bars_hopper.png").exists() and (plots / "bars_walker2d.png").exists()
@@ -162,3 +180,24 @@ def test_ablation_fit_caches_the_world_model_each_kind_of_method_reads():
                        "--threads", "2", "--set", "num_members=7", "horizon=5"]
     assert ablations.fit_args({**group, "cell": ["--tasks", "hopper", "--datasets", "medium", "--methods", "bc"]},
                               row, 2) == []
+
+
+def test_setting_diff_names_what_a_run_ran_otherwise():
+    """A run is of its cell's current setting when its config equals ``run_config`` of its method on the committed
+    per-task config; the seed, evaluation cadence, threads and compilation aside, and the fields its method does
+    not read (the oracle's r_θ settings); a field the run predates counts as its default."""
+    def summary(method, **over):
+        cfg = json.loads(json.dumps(dataclasses.asdict(run_config(method, "hopper", "medium-expert", 1))))
+        return {"task": "hopper", "dataset": "medium-expert", "method": method, "seed": 1, "config": {**cfg, **over}}
+
+    assert setting_diff(summary("mlirl")) == []
+    assert setting_diff(summary("mlirl", seed=7, eval_every=3, sac_compile="aot_eager", num_threads=1)) == []
+    assert setting_diff(summary("mlirl", reward_lr=0.5)) == ["reward_lr: 0.5 there, 0.0001 now"]
+    assert setting_diff(summary("oracle", reward_lr=0.5, reward_estimator="mean")) == []  # the oracle learns no r_θ
+    assert setting_diff(summary("oracle", horizon=1)) == [f"horizon: 1 there, {run_config('oracle', 'hopper', 'medium-expert').horizon} now"]
+    old = summary("mlirl")
+    del old["config"]["lr_schedule"]  # a run from before the field: it ran the default
+    assert setting_diff(old) == []
+    assert setting_diff({**old, "config": None}) is None
+    assert setting_diff(summary("bc", num_steps=1)) == [
+        f"num_steps: 1 there, {run_config('bc', 'hopper', 'medium-expert').num_steps} now"]

@@ -1,14 +1,16 @@
 """Typed configuration of an ML-IRL run, and the per-cell config files (``torchrl_mlirl/configs/*.json``).
 
-A cell file (e.g. ``hopper-medium-expert.json``) holds only what differs from the defaults: the reference's
-ensemble size, rollout horizon, penalty kind and λ of the ML-IRL reference code's per-dataset settings (tuned by Lu et
-al. for MOPO). Command-line overrides go on top.
+A cell file (e.g. ``hopper-medium-expert.json``) holds only what differs from the defaults: the rollout horizon,
+penalty kind and λ (and mostly the ensemble size) of the ML-IRL reference code's per-dataset settings (tuned by Lu
+et al. for MOPO), and the settings adopted per task from ``benchmarks/stability`` (the run's budget ``num_iters``,
+the world-model fit shared by the seeds, the policy and reward phases): the fixed setting of the cell's runs.
+Command-line overrides go on top.
 
 Example:
     >>> from torchrl_mlirl.config import load_config
     >>> cfg = load_config("hopper", "medium-expert", overrides={"num_iters": 10})
     >>> cfg.num_members, cfg.horizon, cfg.penalty, cfg.penalty_coef, cfg.num_iters
-    (12, 43, 'max_aleatoric', 5.9, 10)
+    (7, 43, 'max_aleatoric', 5.9, 10)
 """
 
 from __future__ import annotations
@@ -329,21 +331,43 @@ def parse_overrides(items: list[str]) -> dict[str, Any]:
     return out
 
 
+_REWARD_LEARNING = ("reward_every", "reward_steps", "reward_lr", "reward_weight_decay", "reward_estimator",
+                    "reward_gamma", "reward_agent_source", "reward_rollouts_per_demo", "reward_horizon", "reward_l2",
+                    "reward_grad_penalty")
+_CLARE = ("clare_threshold", "clare_uncertainty", "clare_reg_coef", "clare_batch_size")
+UNREAD_FIELDS: dict[str, frozenset[str]] = {
+    "mlirl": frozenset(("reward_path", *_CLARE)),
+    "clare": frozenset(("reward_path",)),
+    "transfer": frozenset((*_REWARD_LEARNING, *_CLARE)),
+    "oracle": frozenset(("reward_path", *_REWARD_LEARNING, *_CLARE, "reward_hidden", "reward_clamp", "reward_output",
+                         "reward_std")),
+}
+"""``MLIRLConfig`` fields a model-based method's training does not read (the oracle learns and uses no r_θ; a
+transfer run's r_θ is frozen): two runs that differ only there ran the same setting (``results.setting_diff``)."""
+
+
 def run_config(method: str, task: str, dataset_type: str, seed: int = 0, overrides: dict[str, Any] | None = None,
                path: str | Path | None = None, reward_from: str | Path | None = None):
     """The config a run of ``method`` on (``task``, ``dataset``) trains under: ``BCConfig`` (bc),
-    ``OfflineILConfig`` (iqlearn, valuedice, valuedice_demos) from their defaults and ``overrides``; ``MLIRLConfig`` (mlirl,
-    clare, oracle, transfer) from :func:`load_config` with the method's settings (``METHOD_SETTINGS``; transfer:
-    :func:`transfer_overrides` of ``reward_from``) under ``overrides``. Unknown fields raise
-    ``ValueError``.
+    ``OfflineILConfig`` (iqlearn, valuedice, valuedice_demos) from their defaults and ``overrides``, with the cell's
+    budget (``num_steps``: the per-task config's ``num_iters`` × ``sac_updates_per_iter``, unless overridden);
+    ``MLIRLConfig`` (mlirl, clare, oracle, transfer) from :func:`load_config` with the method's settings
+    (``METHOD_SETTINGS``; transfer: :func:`transfer_overrides` of ``reward_from``) under ``overrides``. Unknown
+    fields raise ``ValueError``.
 
     >>> cfg = run_config("oracle", "hopper", "medium-expert", seed=1)
-    >>> cfg.method, cfg.dataset_type
-    ('oracle', 'medium-expert')
+    >>> cfg.method, cfg.dataset_type, cfg.num_iters * cfg.sac_updates_per_iter
+    ('oracle', 'medium-expert', 50000)
+    >>> run_config("bc", "hopper", "medium-expert").num_steps  # the same budget
+    50000
     """
     overrides = dict(overrides or {})
     if method in MODEL_FREE_METHODS:
         from .trainers import BCConfig, OfflineILConfig
+
+        if "num_steps" not in overrides:  # the cell's budget, the same for every method compared on it
+            cell = load_config(task, dataset_type, path=path)
+            overrides["num_steps"] = cell.num_iters * cell.sac_updates_per_iter
 
         cls, extra = ((BCConfig, {}) if method == "bc" else
                       (OfflineILConfig, {"method": "valuedice", "policy_data": "demos"}) if method == "valuedice_demos"

@@ -16,6 +16,7 @@ Example:
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from collections import defaultdict
 from pathlib import Path
@@ -26,6 +27,9 @@ from .paper import paper_percent
 from .protocol import steps_of
 
 KEY = ("task", "dataset", "method", "num_demos")
+SETTING_ASIDE = frozenset({"seed", "eval_every", "model_eval_rollouts"})
+"""Config fields that :func:`setting_diff` leaves aside, with ``NOT_RESULT_FIELDS``: the seed (the seeds of one
+setting are what a cell averages) and the cadence of the learning curve's evaluations, which trains nothing."""
 RECOVERY = (("pearson", "reward_pearson"), ("spearman_expert", "reward_spearman_expert"),
             ("pearson_dataset", "reward_pearson_dataset"), ("spearman_dataset", "reward_spearman_dataset"))
 """Reward recovery (``aggregate`` name, summary field): r_θ against the true reward at a run's final evaluation, on
@@ -33,16 +37,18 @@ held-out expert transitions (``reward_pearson``: on dataset transitions for a ru
 on dataset transitions."""
 
 
-def load_summaries(folder: str | Path) -> list[dict]:
-    """Every run summary in ``folder`` (files with the summary fields; others, e.g. quickstart.json, skipped).
+def load_summaries(folder: str | Path, recursive: bool = False) -> list[dict]:
+    """Every run summary in ``folder`` (files with the summary fields; others, e.g. quickstart.json, skipped), and
+    with ``recursive`` in its subfolders too.
 
     A summary ``<cell>.json`` with a ``<cell>.eval.json`` beside it (``scripts/evaluate_policy.py --out``: the final
     policy re-scored on fresh seeds, usually with more episodes) gets its mean return and episode count as
     ``rescored_return`` and ``rescored_episodes``. A reward-recovery field (``RECOVERY``) a summary lacks is read
     from its final evaluation (the last point of its ``curve``), where it was logged."""
     out = []
-    for f in sorted(Path(folder).glob("*.json")):
+    for f in sorted(Path(folder).glob("**/*.json" if recursive else "*.json")):
         d = json.loads(f.read_text())
+        d.pop("setting_diff", None)  # computed here from the config (is_current), never read from a file
         if all(k in d for k in (*KEY, "seed", "final_return")):
             final = (d.get("curve") or [{}])[-1]  # older summaries lack a recovery field their final evaluation has
             for _, field in RECOVERY[1:]:
@@ -51,8 +57,47 @@ def load_summaries(folder: str | Path) -> list[dict]:
             if rescored.exists():
                 e = json.loads(rescored.read_text())
                 d["rescored_return"], d["rescored_episodes"] = e["return_mean"], e["num_episodes"]
+            d["source"] = str(f)
             out.append(d)
     return out
+
+
+def setting_diff(summary: dict) -> list[str] | None:
+    """How the run's recorded config differs from the config its cell runs under today: ``run_config`` of its
+    method, task, dataset and seed, from the committed per-task config file. ``[]``: a run of the current setting;
+    else one ``"field: value there, value now"`` per difference; ``None`` for a summary that records no config.
+    Left aside: :data:`SETTING_ASIDE`, ``NOT_RESULT_FIELDS`` and the fields the method does not read
+    (``config.UNREAD_FIELDS``: the oracle's r_θ settings, ...); a field the run predates counts as its default.
+    A transfer run is compared with its own source (``reward_path``) and reward architecture.
+
+    >>> from torchrl_mlirl.config import run_config
+    >>> cfg = run_config("bc", "hopper", "medium-expert", seed=2)
+    >>> run = {"task": "hopper", "dataset": "medium-expert", "method": "bc", "seed": 2,
+    ...        "config": dataclasses.asdict(cfg)}
+    >>> setting_diff(run)
+    []
+    >>> run["config"]["lr"] = 1.0
+    >>> setting_diff(run)  # doctest: +ELLIPSIS
+    ['lr: 1.0 there, 0.000... now']
+    """
+    from .checkpoint import NOT_RESULT_FIELDS
+    from .config import MODEL_FREE_METHODS, UNREAD_FIELDS, load_config, run_config, upgrade_config
+
+    ran = upgrade_config(summary.get("config"))
+    if ran is None:
+        return None
+    ran = json.loads(json.dumps(ran))
+    method, task, dataset, seed = summary["method"], summary["task"], summary["dataset"], summary["seed"]
+    if method == "transfer":
+        keys = ("reward_path", "reward_hidden", "reward_clamp", "reward_output", "extra")
+        now = load_config(task, dataset, {"seed": seed, "method": method, **{k: ran[k] for k in keys if k in ran}})
+    else:
+        now = run_config(method, task, dataset, seed)
+    defaults = json.loads(json.dumps(dataclasses.asdict(type(now)())))
+    now = json.loads(json.dumps(dataclasses.asdict(now)))  # tuples → lists, as in a saved config
+    aside = SETTING_ASIDE | NOT_RESULT_FIELDS | (set() if method in MODEL_FREE_METHODS else UNREAD_FIELDS[method])
+    return [f"{k}: {ran.get(k, defaults.get(k))!r} there, {v!r} now" for k, v in sorted(now.items())
+            if k not in aside and ran.get(k, defaults.get(k)) != v]
 
 
 def _stat(values: list[float | None]) -> tuple[float | None, float | None]:
@@ -62,14 +107,26 @@ def _stat(values: list[float | None]) -> tuple[float | None, float | None]:
     return float(np.mean(v)), float(np.std(v))
 
 
+def is_current(summary: dict) -> bool:
+    """Whether the run was made under its cell's current setting (:func:`setting_diff` is empty; computed once per
+    summary, kept under ``"setting_diff"``)."""
+    if "setting_diff" not in summary:
+        summary["setting_diff"] = setting_diff(summary)
+    return summary["setting_diff"] == []
+
+
 def aggregate(summaries: list[dict]) -> list[dict]:
-    """One row per cell with mean/std over seeds of final/best return, % of demonstrator and D4RL score."""
+    """One row per cell and setting with mean/std over seeds of final/best return, % of demonstrator and D4RL score:
+    a cell's runs of its current setting (``current``: :func:`is_current`) form one row, its other runs another
+    (``setting_fields``: the fields in which they differ from the current setting)."""
     cells: dict[tuple, list[dict]] = defaultdict(list)
     for s in summaries:
-        cells[tuple(s[k] for k in KEY)].append(s)
+        cells[(*(s[k] for k in KEY), is_current(s))].append(s)
     rows = []
-    for key, runs in sorted(cells.items(), key=lambda kv: tuple(str(x) for x in kv[0])):
+    for key, runs in sorted(cells.items(), key=lambda kv: tuple(str(x) for x in kv[0][:-1]) + (not kv[0][-1],)):
         row = dict(zip(KEY, key))
+        row["current"] = key[-1]
+        row["setting_fields"] = sorted({d.split(":")[0] for r in runs for d in (r["setting_diff"] or [])})
         row["num_seeds"] = len(runs)
         row["seeds"] = sorted(r["seed"] for r in runs)
         for name, field in (("final", "final_return"), ("best", "best_return"), ("percent", "percent_of_demonstrator"),
@@ -294,19 +351,25 @@ def results_markdown(rows: list[dict], command: str, budget_rows: list[dict] = (
              "the baseline's gradient steps, per run. 'paper': the published figure, % of the paper's expert "
              "(`torchrl_mlirl/paper.py`). 'world-model fits': the world models a group's seeds trained in; "
              "'shared' where the seeds share one fit per dataset (`model_seed`, as the reference code does: the "
-             "seeds then differ in demos, policy, reward and rollouts, not in the world model).", ""]
-    for demos in sorted({r["num_demos"] for r in rows}, reverse=True):
+             "seeds then differ in demos, policy, reward and rollouts, not in the world model).", "",
+             "**Current setting**: a run counts for its cell in the tables below (all but 'Every run group') only if "
+             "it ran the setting the cell runs under today: its recorded config equals `run_config` of its method on "
+             "the committed per-task config (`torchrl_mlirl/configs/<task>-<dataset>.json`), seed, evaluation "
+             "cadence, threads and compilation aside (`results.setting_diff`). Runs of a cell's earlier settings "
+             "stay in 'Every run group', with the fields in which they differ.", ""]
+    current = [r for r in rows if r.get("current", True)]
+    for demos in sorted({r["num_demos"] for r in current}, reverse=True):
         lines += [f"## The paper's table, {demos} demo{'s' if demos > 1 else ''}", "",
                   "L10 % of the demonstrator, mean ± std over seeds (seeds), [the paper's figure, % of its expert]. "
                   "The paper's ValueDICE and BC learn from the demos alone.", "",
-                  *paper_table(rows, demos), ""]
+                  *paper_table(current, demos), ""]
     lines += ["## Every run group", "",
-             "| task | dataset | method | demos | seeds | gradient steps | **L10 % of demonstrator** (seeds) | "
+             "| task | dataset | method | demos | setting | seeds | gradient steps | **L10 % of demonstrator** (seeds) | "
              "paper % | within-run std % | final return | % (last) | % (last 3) | % (best) | % (final policy, re-scored) | "
              "D4RL-normalised | reward Pearson | world-model fits |",
-             "|" + "---|" * 17]
+             "|" + "---|" * 18]
     if not rows:
-        lines.append("| (no run summaries yet) |" + " |" * 16)
+        lines.append("| (no run summaries yet) |" + " |" * 17)
     for r in rows:
         best, last3, rescored = ("–" if r[k] is None else f"{r[k]:.1f}"
                                  for k in ("best_percent_mean", "last3_percent_mean", "rescored_percent_mean"))
@@ -314,7 +377,9 @@ def results_markdown(rows: list[dict], command: str, budget_rows: list[dict] = (
             rescored += f" ({'/'.join(map(str, r['rescored_episodes']))} ep.)"
         within = "–" if r["l10_within_std_percent"] is None else f"{r['l10_within_std_percent']:.1f}"
         paper = paper_percent(r["task"], r["dataset"], r["method"], r["num_demos"])
-        lines.append(f"| {r['task']} | {r['dataset']} | {r['method']} | {r['num_demos']} | {r['num_seeds']} "
+        setting = ("current" if r.get("current", True) else
+                   "earlier: " + (", ".join(r["setting_fields"]) if r["setting_fields"] else "no config recorded"))
+        lines.append(f"| {r['task']} | {r['dataset']} | {r['method']} | {r['num_demos']} | {setting} | {r['num_seeds']} "
                      f"({', '.join(map(str, r['seeds']))}) | {'/'.join(f'{k:,}' for k in r['steps'])} | "
                      f"{_fmt(r['l10_percent_mean'], r['l10_percent_std'])}"
                      f"{' (' + ', '.join(map(str, r['l10_seeds'])) + ')' if r['l10_seeds'] else ''} | "
@@ -323,7 +388,7 @@ def results_markdown(rows: list[dict], command: str, budget_rows: list[dict] = (
                      f"{_fmt(r['percent_mean'], r['percent_std'])} | {last3} | {best} | {rescored} | "
                      f"{_fmt(r['d4rl_mean'], r['d4rl_std'])} | {_fmt(r['pearson_mean'], r['pearson_std'], 2)} | "
                      f"{_fits_cell(r)} |")
-    lines += transfer_table(rows) + recovery_table(rows)
+    lines += transfer_table(current) + recovery_table(current)
     label = {"method": "method", "num_demos": "demos"}
     for title, lead, rows_at, by, note in (
             ("Equal gradient steps", "Per task, dataset and number of demos, every method's runs", budget_rows,
@@ -381,23 +446,35 @@ def bar_charts(rows: list[dict], folder: str | Path) -> list[Path]:
     return paths
 
 
-def write_results(results: str | Path, out: str | Path, command: str) -> tuple[list[dict], list[Path]]:
+def write_results(results: str | Path, out: str | Path, command: str,
+                  also: tuple[str | Path, ...] = ()) -> tuple[list[dict], list[Path]]:
     """From the summaries in ``results``: the table at ``out`` (``RESULTS.md``; ``command`` is the one it names to
     regenerate it), and in ``plots/`` beside it the per-task bar charts and, per task × dataset × demos, learning
-    curves with a band over seeds (one line per method). Returns the table's rows and the charts' paths."""
+    curves with a band over seeds (one line per method), both of current-setting runs only. The folders in
+    ``also`` (and their subfolders, e.g. the stability ablations' results) add their runs of a current setting
+    (:func:`is_current`) whose cell and seed ``results`` does not already hold: a run counts wherever it was made.
+    Returns the table's rows and the charts' paths."""
     from .checkpoint import atomic_write_text
     from .plotting import plot_seed_bands
 
     summaries = load_summaries(results)
+    held = {(*(s[k] for k in KEY), s["seed"]) for s in summaries if is_current(s)}
+    for folder in also:
+        for s in load_summaries(folder, recursive=True):
+            key = (*(s[k] for k in KEY), s["seed"])
+            if is_current(s) and key not in held:
+                held.add(key)
+                summaries.append(s)
     rows = aggregate(summaries)
-    md = results_markdown(rows, command, compare_at_step(summaries, by="method"),
-                          compare_at_step(summaries, by="num_demos"))
+    current = [s for s in summaries if is_current(s)]
+    md = results_markdown(rows, command, compare_at_step(current, by="method"),
+                          compare_at_step(current, by="num_demos"))
     atomic_write_text(md, out)
     plots = Path(out).parent / "plots"
     plots.mkdir(parents=True, exist_ok=True)
-    charts = bar_charts(rows, plots)
+    charts = bar_charts([r for r in rows if r["current"]], plots)
     cells: dict[tuple, dict[str, list[dict]]] = defaultdict(lambda: defaultdict(list))
-    for s in summaries:
+    for s in current:
         cells[(s["task"], s["dataset"], s["num_demos"])][s["method"]].append(s)
     for (task, dataset, demos), by_method in sorted(cells.items()):
         path = plots / f"curves_{task}-{dataset}-d{demos}.png"
