@@ -1,5 +1,6 @@
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -300,7 +301,8 @@ def test_benchmark_grid_runs_skips_and_resumes(hopper_random, tmp_path):
     assert s["git_commit"] and s["last_k_mean"] is not None
     assert s["git_commits"] == [s["git_commit"]]  # started once, on this checkout's HEAD
     md = (tmp_path / "RESULTS.md").read_text()
-    assert "| hopper | medium-expert | mlirl | 1 | 2 (0, 1) |" in md
+    # the tiny --set runs are of another setting than the cell file's: one group, the fields they differ in named
+    assert re.search(r"\| hopper \| medium-expert \| mlirl \| 1 \| earlier: [a-z_, ]*num_iters[a-z_, ]* \| 2 \(0, 1\) \|", md)
     # an unfinished cell (its result missing, its checkpoint there) resumes; finished cells are skipped
     (tmp_path / "results" / "hopper-medium-expert-mlirl-d1-s1.json").unlink()
     logs = {p.parent.name: p.stat().st_size for p in (tmp_path / "runs").glob("*/log.txt")}
@@ -374,7 +376,8 @@ def test_benchmark_ray_backend_baselines_and_transfer(hopper_random, tmp_path):
     assert tr["config"]["reward_path"].endswith("hopper-medium-expert-mlirl-d1-s0/checkpoint.pt")
     assert res["hopper-medium-expert-iqlearn-d1-s0"]["gradient_steps"] == 6
     md = (tmp_path / "RESULTS.md").read_text()
-    assert "| hopper | medium-expert | valuedice | 1 | 1 (0) |" in md and "| transfer |" in md
+    assert re.search(r"\| hopper \| medium-expert \| valuedice \| 1 \| earlier: [a-z_, ]+ \| 1 \(0\) \|", md)
+    assert "| transfer |" in md
 
 
 def test_transfer_uses_the_source_reward_frozen(hopper_random, tmp_path):

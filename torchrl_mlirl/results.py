@@ -117,16 +117,18 @@ def is_current(summary: dict) -> bool:
 
 def aggregate(summaries: list[dict]) -> list[dict]:
     """One row per cell and setting with mean/std over seeds of final/best return, % of demonstrator and D4RL score:
-    a cell's runs of its current setting (``current``: :func:`is_current`) form one row, its other runs another
-    (``setting_fields``: the fields in which they differ from the current setting)."""
+    a cell's runs of its current setting (``current``: :func:`is_current`) form one row, and its runs of each other
+    setting (the same differences from the current one) a row each (``setting_fields``: the fields that differ)."""
     cells: dict[tuple, list[dict]] = defaultdict(list)
     for s in summaries:
-        cells[(*(s[k] for k in KEY), is_current(s))].append(s)
+        is_current(s)
+        cells[(*(s[k] for k in KEY), tuple(s["setting_diff"] if s["setting_diff"] is not None else ["?"]))].append(s)
     rows = []
-    for key, runs in sorted(cells.items(), key=lambda kv: tuple(str(x) for x in kv[0][:-1]) + (not kv[0][-1],)):
+    for key, runs in sorted(cells.items(), key=lambda kv: (tuple(str(x) for x in kv[0][:-1]), len(kv[0][-1]),
+                                                           kv[0][-1])):
         row = dict(zip(KEY, key))
-        row["current"] = key[-1]
-        row["setting_fields"] = sorted({d.split(":")[0] for r in runs for d in (r["setting_diff"] or [])})
+        row["current"] = key[-1] == ()
+        row["setting_fields"] = [d.split(":")[0] for d in key[-1] if d != "?"]
         row["num_seeds"] = len(runs)
         row["seeds"] = sorted(r["seed"] for r in runs)
         for name, field in (("final", "final_return"), ("best", "best_return"), ("percent", "percent_of_demonstrator"),
@@ -448,23 +450,24 @@ def bar_charts(rows: list[dict], folder: str | Path) -> list[Path]:
 
 def write_results(results: str | Path, out: str | Path, command: str,
                   also: tuple[str | Path, ...] = ()) -> tuple[list[dict], list[Path]]:
-    """From the summaries in ``results``: the table at ``out`` (``RESULTS.md``; ``command`` is the one it names to
-    regenerate it), and in ``plots/`` beside it the per-task bar charts and, per task × dataset × demos, learning
-    curves with a band over seeds (one line per method), both of current-setting runs only. The folders in
-    ``also`` (and their subfolders, e.g. the stability ablations' results) add their runs of a current setting
-    (:func:`is_current`) whose cell and seed ``results`` does not already hold: a run counts wherever it was made.
-    Returns the table's rows and the charts' paths."""
+    """From the summaries in ``results`` and its subfolders (e.g. ``earlier/``, the runs of settings since
+    replaced): the table at ``out`` (``RESULTS.md``; ``command`` is the one it names to regenerate it), and in
+    ``plots/`` beside it the per-task bar charts and, per task × dataset × demos, learning curves with a band over
+    seeds (one line per method), both of current-setting runs only. The folders in ``also`` (searched the same way,
+    e.g. the stability ablations' results) add their runs of a current setting (:func:`is_current`): a run counts
+    wherever it was made, once per cell, setting and seed. Returns the table's rows and the charts' paths."""
     from .checkpoint import atomic_write_text
     from .plotting import plot_seed_bands
 
-    summaries = load_summaries(results)
-    held = {(*(s[k] for k in KEY), s["seed"]) for s in summaries if is_current(s)}
-    for folder in also:
-        for s in load_summaries(folder, recursive=True):
-            key = (*(s[k] for k in KEY), s["seed"])
-            if is_current(s) and key not in held:
-                held.add(key)
-                summaries.append(s)
+    summaries, counted = [], set()
+    others = [s for folder in also for s in load_summaries(folder, recursive=True)]
+    for s in [*load_summaries(results, recursive=True), *(s for s in others if is_current(s))]:
+        is_current(s)
+        run = (*(s[k] for k in KEY), s["seed"], str(s["setting_diff"]))
+        if run in counted:  # one seed of one setting found twice (a copy in another folder): counted once
+            continue
+        counted.add(run)
+        summaries.append(s)
     rows = aggregate(summaries)
     current = [s for s in summaries if is_current(s)]
     md = results_markdown(rows, command, compare_at_step(current, by="method"),
