@@ -25,6 +25,7 @@ def test_reference_table_values():
     hc = load_config("halfcheetah", "medium-expert")
     assert (hc.horizon, hc.penalty_coef, hc.penalty, hc.model_holdout_fraction) == (5, 4.56, "max_aleatoric", 0.05)
     assert (hc.reward_std, hc.reward_lr) == (5.0, 1e-3)  # adopted: benchmarks/stability, halfcheetah-mlirl-150k
+    assert (hc.real_ratio, hc.critic_layer_norm) == (0.5, True)  # its row reward_std5_real05_critic_ln
     w = load_config("walker2d", "medium-expert")  # adopted: benchmarks/stability, walker2d-oracle fit150_real05_critic_ln
     assert (w.num_members, w.model_max_epochs, w.real_ratio, w.critic_layer_norm) == (7, 150, 0.5, True)
     assert (w.horizon, w.penalty_coef, w.penalty) == (37, 0.99, "ensemble_std")

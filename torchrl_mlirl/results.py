@@ -88,11 +88,14 @@ def setting_diff(summary: dict) -> list[str] | None:
         return None
     ran = json.loads(json.dumps(ran))
     method, task, dataset, seed = summary["method"], summary["task"], summary["dataset"], summary["seed"]
-    if method == "transfer":
-        keys = ("reward_path", "reward_hidden", "reward_clamp", "reward_output", "extra")
-        now = load_config(task, dataset, {"seed": seed, "method": method, **{k: ran[k] for k in keys if k in ran}})
-    else:
-        now = run_config(method, task, dataset, seed)
+    try:
+        if method == "transfer":
+            keys = ("reward_path", "reward_hidden", "reward_clamp", "reward_output", "extra")
+            now = load_config(task, dataset, {"seed": seed, "method": method, **{k: ran[k] for k in keys if k in ran}})
+        else:
+            now = run_config(method, task, dataset, seed)
+    except ValueError:  # a method or task this checkout cannot configure (e.g. an env not installed): not comparable
+        return None
     defaults = json.loads(json.dumps(dataclasses.asdict(type(now)())))
     now = json.loads(json.dumps(dataclasses.asdict(now)))  # tuples → lists, as in a saved config
     aside = SETTING_ASIDE | NOT_RESULT_FIELDS | (set() if method in MODEL_FREE_METHODS else UNREAD_FIELDS[method])
@@ -380,7 +383,8 @@ def results_markdown(rows: list[dict], command: str, budget_rows: list[dict] = (
         within = "–" if r["l10_within_std_percent"] is None else f"{r['l10_within_std_percent']:.1f}"
         paper = paper_percent(r["task"], r["dataset"], r["method"], r["num_demos"])
         setting = ("current" if r.get("current", True) else
-                   "earlier: " + (", ".join(r["setting_fields"]) if r["setting_fields"] else "no config recorded"))
+                   ("earlier: " + ", ".join(r["setting_fields"]) if r["setting_fields"]
+                    else "unknown (no config recorded, or one this checkout cannot rebuild)"))
         lines.append(f"| {r['task']} | {r['dataset']} | {r['method']} | {r['num_demos']} | {setting} | {r['num_seeds']} "
                      f"({', '.join(map(str, r['seeds']))}) | {'/'.join(f'{k:,}' for k in r['steps'])} | "
                      f"{_fmt(r['l10_percent_mean'], r['l10_percent_std'])}"
