@@ -81,7 +81,7 @@ def stale_cells(a, cells) -> list[str]:
     each: the whole config (the per-task config file, the method's defaults, the ``--*set`` lists) against the one
     the result records, fields the result does not record (older summaries) and ``NOT_RESULT_FIELDS`` aside.
     A transfer cell whose source ML-IRL run is gone is checked on its ``--set`` values only."""
-    from torchrl_mlirl.checkpoint import NOT_RESULT_FIELDS
+    from torchrl_mlirl.checkpoint import NOT_RESULT_FIELDS, config_diff
     from torchrl_mlirl.config import upgrade_config
 
     out = []
@@ -91,9 +91,8 @@ def stale_cells(a, cells) -> list[str]:
             continue
         ran = upgrade_config(json.loads(result.read_text()).get("config")) or {}  # under today's field names
         now = cell_config(a, *cell)
-        now = json.loads(json.dumps(now if isinstance(now, dict) else dataclasses.asdict(now)))
-        diff = [f"{k}: {ran[k]!r} there, {v!r} asked" for k, v in sorted(now.items())
-                if k in ran and k not in NOT_RESULT_FIELDS and ran[k] != v]
+        now = now if isinstance(now, dict) else dataclasses.asdict(now)
+        diff = config_diff({k: ran[k] for k in now if k in ran}, now, NOT_RESULT_FIELDS, now="asked")
         if diff:
             out.append(f"{name} ({'; '.join(diff)})")
     return out

@@ -126,6 +126,25 @@ RESUMABLE_CHANGES = NOT_RESULT_FIELDS | {"num_iters", "num_steps", "eval_every",
                                            "eval_episodes", "model_eval_rollouts"}
 
 
+def config_diff(saved: dict, current: dict, aside=frozenset(), defaults: dict | None = None,
+                now: str = "now") -> list[str]:
+    """The fields in which a recorded config ``saved`` differs from ``current``, one ``"field: a there, b now"``
+    each (``now`` names the second side), compared as JSON (tuples equal lists), the fields in ``aside`` left out.
+    A field ``saved`` lacks (added to the config after it was written) counts as its value in ``defaults``, the
+    config class's defaults, which keep the behaviour of before; without ``defaults`` it is left out.
+
+    >>> config_diff({"lr": 1e-3, "num_cells": [64]}, {"lr": 3e-4, "num_cells": (64,), "seed": 1}, aside={"seed"})
+    ['lr: 0.001 there, 0.0003 now']
+    >>> config_diff({}, {"lr_schedule": "cosine"}, defaults={"lr_schedule": "constant"})
+    ["lr_schedule: 'constant' there, 'cosine' now"]
+    """
+    saved, current = json.loads(json.dumps(saved)), json.loads(json.dumps(current))
+    if defaults is not None:
+        saved = {**{k: v for k, v in json.loads(json.dumps(defaults)).items() if k not in saved}, **saved}
+    return [f"{k}: {saved.get(k)!r} there, {current.get(k)!r} {now}" for k in sorted(saved.keys() | current.keys())
+            if k not in aside and (k in saved or defaults is not None) and saved.get(k) != current.get(k)]
+
+
 def check_resume_config(saved: dict | None, current: dict, path: str | os.PathLike,
                         defaults: dict | None = None) -> None:
     """Refuse to resume the checkpoint at ``path``, written under config ``saved``, with other settings.
@@ -152,14 +171,10 @@ another workdir (train_mlirl.py: --no-resume)
     """
     if saved is None:
         return
-    current = json.loads(json.dumps(current))  # tuples → lists, as in a saved config
-    added = {k: v for k, v in json.loads(json.dumps(defaults or {})).items() if k not in saved}
-    saved = {**added, **json.loads(json.dumps(saved))}
     # under an annealed learning rate (lr_schedule) the budget shapes every update, not only the run's length
     annealed = saved.get("lr_schedule", "constant") != "constant" or current.get("lr_schedule", "constant") != "constant"
-    resumable = RESUMABLE_CHANGES - {"num_iters"} if annealed else RESUMABLE_CHANGES
-    diff = [f"{k}: {saved.get(k)!r} there, {current.get(k)!r} now" for k in sorted(saved.keys() | current.keys())
-            if k not in resumable and saved.get(k) != current.get(k)]
+    diff = config_diff(saved, current, RESUMABLE_CHANGES - {"num_iters"} if annealed else RESUMABLE_CHANGES,
+                       defaults or {})
     if diff:
         may = ("the evaluation, logging and checkpoint cadence may change; the run length may not, as it sets the "
                "lr_schedule's curve" if annealed else "the run length and the evaluation, logging and checkpoint "

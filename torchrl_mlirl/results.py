@@ -80,13 +80,12 @@ def setting_diff(summary: dict) -> list[str] | None:
     >>> setting_diff(run)  # doctest: +ELLIPSIS
     ['lr: 1.0 there, 0.000... now']
     """
-    from .checkpoint import NOT_RESULT_FIELDS
+    from .checkpoint import NOT_RESULT_FIELDS, config_diff
     from .config import MODEL_FREE_METHODS, UNREAD_FIELDS, load_config, run_config, upgrade_config
 
     ran = upgrade_config(summary.get("config"))
     if ran is None:
         return None
-    ran = json.loads(json.dumps(ran))
     method, task, dataset, seed = summary["method"], summary["task"], summary["dataset"], summary["seed"]
     try:
         if method == "transfer":
@@ -96,11 +95,8 @@ def setting_diff(summary: dict) -> list[str] | None:
             now = run_config(method, task, dataset, seed)
     except ValueError:  # a method or task this checkout cannot configure (e.g. an env not installed): not comparable
         return None
-    defaults = json.loads(json.dumps(dataclasses.asdict(type(now)())))
-    now = json.loads(json.dumps(dataclasses.asdict(now)))  # tuples → lists, as in a saved config
     aside = SETTING_ASIDE | NOT_RESULT_FIELDS | (set() if method in MODEL_FREE_METHODS else UNREAD_FIELDS[method])
-    return [f"{k}: {ran.get(k, defaults.get(k))!r} there, {v!r} now" for k, v in sorted(now.items())
-            if k not in aside and ran.get(k, defaults.get(k)) != v]
+    return config_diff(ran, dataclasses.asdict(now), aside, dataclasses.asdict(type(now)()))
 
 
 def _stat(values: list[float | None]) -> tuple[float | None, float | None]:
