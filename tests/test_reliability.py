@@ -17,6 +17,7 @@ import torchrl_mlirl.trainers.mlirl as mlirl_module
 from conftest import killed_at
 from torchrl_mlirl.checkpoint import atomic_save, remove_stale_tmp, safe_load
 from torchrl_mlirl.config import load_config
+from torchrl_mlirl.loggers import log_metrics, make_logger, rewind_logger
 from torchrl_mlirl.modules import FitConfig, GaussianEnsemble
 from torchrl_mlirl.trainers import MLIRLTrainer
 
@@ -236,3 +237,31 @@ def test_runs_killed_in_sac_reward_and_checkpoint_write_resume_exactly(parts, tm
     for k in ("iterations", "sac_updates", "reward_steps", "curve"):
         assert s[k] == s_ref[k], k
     assert len(run.model_buffer) == len(ref.model_buffer)
+    # the last kill came after iteration 4 was logged: the resume from iteration 3 logs it again, once
+    assert csv_logs(work) == csv_logs(tmp_path / "ref")
+
+
+def csv_logs(workdir):
+    """``{file: rows}`` of a run's CSV scalars (only the steps of the wall-clock ones)."""
+    out = {}
+    for f in sorted((workdir / "mlirl" / "scalars").glob("*.csv")):
+        rows = [ln.split(",") for ln in f.read_text().splitlines()]
+        out[f.name] = [r[0] for r in rows] if f.name.startswith("time_") else rows
+    assert out
+    return out
+
+
+def test_rewind_logger_drops_rows_after_the_checkpoint_and_cut_rows(tmp_path):
+    logger = make_logger("csv", str(tmp_path), "run")
+    for step in (1, 2, 3):
+        log_metrics(logger, {"loss": step / 10, "eval_return": 10.0 * step}, step)
+    scalars = tmp_path / "run" / "scalars"
+    with open(scalars / "loss.csv", "a") as f:
+        f.write("4,0.")  # a kill in the middle of a row
+    resumed = make_logger("csv", str(tmp_path), "run")
+    rewind_logger(resumed, step=2)
+    assert (scalars / "loss.csv").read_text() == "1,0.1\n2,0.2\n"
+    assert (scalars / "eval_return.csv").read_text() == "1,10.0\n2,20.0\n"
+    log_metrics(resumed, {"loss": 0.3}, 3)
+    assert (scalars / "loss.csv").read_text().splitlines()[-1] == "3,0.3"
+    rewind_logger(None, 0)  # logging off: nothing to do

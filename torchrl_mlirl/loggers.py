@@ -1,16 +1,28 @@
 """TorchRL loggers with a fixed experiment name, so that a resumed run appends to the same files.
 
+A run killed after logging a step but before its next checkpoint logs that step again when it resumes;
+:func:`rewind_logger` drops what was logged after the checkpoint first, so that each step is in the logs once.
+
 Example:
     >>> import tempfile
     >>> from torchrl_mlirl.loggers import make_logger
     >>> logger = make_logger("csv", tempfile.mkdtemp(), "run")
     >>> logger.log_scalar("x", 1.0, step=0)
     >>> log_metrics(logger, {"loss": 0.5, "eval_return": None, "nan": float("nan")}, step=1)  # logs "loss" only
+    >>> logger = make_logger("csv", logger.log_dir, "run")  # a resume from a checkpoint taken at step 0
+    >>> rewind_logger(logger, step=0)
+    >>> sorted(p.name for p in (Path(logger.experiment.log_dir) / "scalars").iterdir())
+    ['loss.csv', 'x.csv']
+    >>> (Path(logger.experiment.log_dir) / "scalars" / "loss.csv").read_text()
+    ''
 """
 
 from __future__ import annotations
 
 import math
+import os
+import tempfile
+from pathlib import Path
 
 from torchrl.record.loggers import Logger
 
@@ -42,3 +54,49 @@ def log_metrics(logger: Logger | None, metrics: dict[str, float | None], step: i
     for k, v in metrics.items():
         if v is not None and math.isfinite(v):
             logger.log_scalar(k, float(v), step=step)
+
+
+def rewind_logger(logger: Logger | None, step: int) -> None:
+    """Forget what ``logger`` holds from after ``step``, the step of the checkpoint a run resumes from.
+
+    CSV: each ``scalars/*.csv`` keeps its rows up to ``step`` (a row a kill cut short is dropped too; files are
+    rewritten atomically). TensorBoard: the writer is reopened with ``purge_step=step + 1``, which hides the
+    later events. W&B keeps them (it has no rewind for a resumed run id): the resumed run's rows for those steps
+    are the ones that count. Call it right after loading the checkpoint, before anything is logged.
+    """
+    if logger is None:
+        return
+    from torchrl.record.loggers.csv import CSVLogger
+    from torchrl.record.loggers.tensorboard import TensorboardLogger
+
+    if isinstance(logger, CSVLogger):
+        files = getattr(logger.experiment, "files", {})
+        for fd in files.values():  # append handles would keep writing to the files replaced below
+            fd.close()
+        files.clear()
+        for path in sorted((Path(logger.experiment.log_dir) / "scalars").glob("*.csv")):
+            lines = path.read_text().splitlines(keepends=True)
+            kept = [ln for ln in lines if _row_step(ln) is not None and _row_step(ln) <= step]
+            if kept != lines:
+                fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
+                with os.fdopen(fd, "w") as f:
+                    f.writelines(kept)
+                os.replace(tmp, path)
+    elif isinstance(logger, TensorboardLogger):
+        from torch.utils.tensorboard import SummaryWriter
+
+        log_dir = logger.experiment.log_dir
+        logger.experiment.close()
+        logger.experiment = SummaryWriter(log_dir=log_dir, purge_step=step + 1)
+
+
+def _row_step(line: str) -> int | None:
+    """The step of a CSV row ``"<step>,<value>\\n"``; ``None`` for a row that is not complete."""
+    head, sep, value = line.partition(",")
+    if not sep or not line.endswith("\n"):
+        return None
+    try:
+        float(value)
+        return int(head)
+    except ValueError:
+        return None

@@ -67,7 +67,7 @@ from ..data.demos import ExpertDemos
 from ..device import resolve_device, restore_generator
 from ..envs import EnsembleModelEnv, LearnedReward, UncertaintyPenalty, pair_uncertainty
 from ..evaluation import run_summary, training_evaluation
-from ..loggers import log_metrics, make_logger
+from ..loggers import log_metrics, make_logger, rewind_logger
 from ..metrics import pearson, spearman
 from ..modules import GaussianEnsemble, make_qvalue, make_reward_model, make_sac_actor, resolve_termination
 from ..objectives import CLARERewardLoss, MLIRLRewardLoss, clare_weights
@@ -127,6 +127,7 @@ class MLIRLTrainer:
         remove_stale_tmp(self.workdir)  # what the atomic writes of a killed run left (checkpoint.pt.<random>.tmp)
         if resume and self.ckpt_path.exists():
             self.load_checkpoint(self.ckpt_path)
+            rewind_logger(self.logger, self.state["sac_updates"])
             print(f"resuming from {self.ckpt_path}: iteration {self.state['iteration']}, "
                   f"{self.state['sac_updates']} SAC updates", flush=True)
 

@@ -34,7 +34,7 @@ from ..config import upgrade_config
 from ..data.demos import ExpertDemos
 from ..device import resolve_device
 from ..evaluation import run_summary, training_evaluation
-from ..loggers import log_metrics, make_logger
+from ..loggers import log_metrics, make_logger, rewind_logger
 from ..protocol import OFFLINE_ITERATION, is_eval_iteration
 from ..tasks import get_task
 
@@ -104,6 +104,7 @@ class OfflinePolicyTrainer:
             self.optim.load_state_dict(ck["optim"])
             set_rng_state(ck["rng"])
             self.state = ck["state"]
+            rewind_logger(self.logger, self.state["steps"])
 
     def update(self) -> TensorDict:
         raise NotImplementedError

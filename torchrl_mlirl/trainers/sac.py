@@ -34,7 +34,7 @@ from tqdm.auto import tqdm
 from ..checkpoint import atomic_save, rng_state, safe_load, set_rng_state
 from ..envs.real_env import make_real_env
 from ..evaluation import evaluate_policy
-from ..loggers import log_metrics, make_logger
+from ..loggers import log_metrics, make_logger, rewind_logger
 from ..modules.actor_critic import make_qvalue, make_sac_actor
 from ..optim import adam
 from ..tasks import get_task
@@ -210,6 +210,7 @@ class OnlineSACTrainer:
         self.optimizer.load_state_dict(ck["optimizer"])
         self.state = ck["state"]
         set_rng_state(ck["rng"])
+        rewind_logger(self.logger, self.state["frames"])
         n = ck["buffer_len"]
         if n:
             data = TensorDict(ck["buffer"], batch_size=[n])
