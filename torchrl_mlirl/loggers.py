@@ -76,7 +76,7 @@ def rewind_logger(logger: Logger | None, step: int) -> None:
         files.clear()
         for path in sorted((Path(logger.experiment.log_dir) / "scalars").glob("*.csv")):
             lines = path.read_text().splitlines(keepends=True)
-            kept = [ln for ln in lines if _row_step(ln) is not None and _row_step(ln) <= step]
+            kept = [ln for ln in lines if (s := _row_step(ln)) is not None and s <= step]
             if kept != lines:
                 fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
                 with os.fdopen(fd, "w") as f:
