@@ -20,11 +20,11 @@ Example:
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 from pathlib import Path
 
 from torchrl.record.loggers import Logger
+
+from .checkpoint import atomic_write_text
 
 
 def make_logger(kind: str | None, log_dir: str, exp_name: str) -> Logger | None:
@@ -74,14 +74,11 @@ def rewind_logger(logger: Logger | None, step: int) -> None:
         for fd in files.values():  # append handles would keep writing to the files replaced below
             fd.close()
         files.clear()
-        for path in sorted((Path(logger.experiment.log_dir) / "scalars").glob("*.csv")):
+        for path in (Path(logger.experiment.log_dir) / "scalars").glob("*.csv"):
             lines = path.read_text().splitlines(keepends=True)
             kept = [ln for ln in lines if (s := _row_step(ln)) is not None and s <= step]
             if kept != lines:
-                fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
-                with os.fdopen(fd, "w") as f:
-                    f.writelines(kept)
-                os.replace(tmp, path)
+                atomic_write_text("".join(kept), path)
     elif isinstance(logger, TensorboardLogger):
         from torch.utils.tensorboard import SummaryWriter
 
@@ -91,12 +88,11 @@ def rewind_logger(logger: Logger | None, step: int) -> None:
 
 
 def _row_step(line: str) -> int | None:
-    """The step of a CSV row ``"<step>,<value>\\n"``; ``None`` for a row that is not complete."""
-    head, sep, value = line.partition(",")
-    if not sep or not line.endswith("\n"):
+    """The step of a CSV row ``"<step>,<value>\\n"``; ``None`` for a row a kill cut short (a row is written in
+    one call, newline last, so one that ends in a newline is whole)."""
+    if not line.endswith("\n"):
         return None
     try:
-        float(value)
-        return int(head)
+        return int(line.partition(",")[0])
     except ValueError:
         return None
