@@ -79,10 +79,11 @@ def cell_overrides(a, method: str, task: str = "hopper", dataset: str = "medium-
 def stale_cells(a, cells) -> list[str]:
     """Finished cells whose result was produced under other settings than the cell would run with now, one line
     each: the whole config (the per-task config file, the method's defaults, the ``--*set`` lists) against the one
-    the result records, fields the result does not record (older summaries) and ``NOT_RESULT_FIELDS`` aside.
+    the result records, fields the result does not record (older summaries), ``NOT_RESULT_FIELDS`` and the fields
+    the method does not read (``config.UNREAD_FIELDS``) aside.
     A transfer cell whose source ML-IRL run is gone is checked on its ``--set`` values only."""
     from torchrl_mlirl.checkpoint import NOT_RESULT_FIELDS, config_diff
-    from torchrl_mlirl.config import upgrade_config
+    from torchrl_mlirl.config import UNREAD_FIELDS, upgrade_config
 
     out = []
     for cell in cells:
@@ -92,9 +93,26 @@ def stale_cells(a, cells) -> list[str]:
         ran = upgrade_config(json.loads(result.read_text()).get("config")) or {}  # under today's field names
         now = cell_config(a, *cell)
         now = now if isinstance(now, dict) else dataclasses.asdict(now)
-        diff = config_diff({k: ran[k] for k in now if k in ran}, now, NOT_RESULT_FIELDS, now="asked")
+        aside = NOT_RESULT_FIELDS | UNREAD_FIELDS.get(cell[2], frozenset())  # e.g. the oracle reads no r_θ field
+        diff = config_diff({k: ran[k] for k in now if k in ran}, now, aside, now="asked")
         if diff:
             out.append(f"{name} ({'; '.join(diff)})")
+    return out
+
+
+def finished_siblings(a, cells) -> list[tuple]:
+    """The finished cells of ``a.results_dir`` that differ from an asked cell only in the seed and are not asked
+    for: a seed run alone must train under the setting its sibling seeds ran with (``stale_cells`` checks them),
+    so that the seeds of one results folder never mix two settings without anyone noticing."""
+    asked = set(cells)
+    out = []
+    for task, dataset, method, demos in dict.fromkeys(c[:4] for c in cells):
+        prefix = run_name(task, dataset, method, demos, 0)[:-1]
+        for path in sorted(Path(a.results_dir).glob(f"{prefix}*.json")):
+            seed = path.stem[len(prefix):]
+            cell = (task, dataset, method, demos, int(seed)) if seed.isdigit() else None
+            if cell is not None and cell not in asked:
+                out.append(cell)
     return out
 
 
@@ -223,6 +241,12 @@ def main(argv=None) -> int:
         raise SystemExit("finished cells ran with other settings than asked:\n  " + "\n  ".join(stale) + "\nuse "
                          "another --results-dir and --runs-dir, or delete a cell's JSON to rerun it (a longer run "
                          "resumes from its checkpoint; other changes are refused there)")
+    stale = stale_cells(a, finished_siblings(a, cells))
+    if stale:
+        raise SystemExit("other seeds of these cells, finished in " + a.results_dir + ", ran with other settings "
+                         "than the asked seeds would:\n  " + "\n  ".join(stale) + "\nthe seeds of one results "
+                         "folder share one setting: pin the old values with --set (an ablation group's 'set'), or "
+                         "use another --results-dir and --runs-dir")
     todo = [c for c in cells if not cell_files(a, c)[2].exists()]  # finished cells are skipped
     # transfer cells need their source ML-IRL run's reward: a second wave, after everything else
     waves = [[c for c in todo if c[2] != "transfer"], [c for c in todo if c[2] == "transfer"]]

@@ -1,3 +1,4 @@
+import argparse
 import json
 import os
 import re
@@ -343,8 +344,45 @@ def test_benchmark_refuses_a_result_made_under_another_config_file(tmp_path):
                                                                                                   "dataset_type")}
     old.update(dataset="medium-expert", reward_source="fixed", reward_path="/elsewhere/checkpoint.pt")
     (tmp_path / "results" / "hopper-medium-expert-mlirl-d5-s0.json").write_text(json.dumps({"config": old}))
-    with pytest.raises(SystemExit, match=r"method: 'transfer' there, 'mlirl' asked; reward_path"):
+    with pytest.raises(SystemExit, match=r"\(method: 'transfer' there, 'mlirl' asked\)"):  # reward_path: unread
         benchmark.main(args)
+
+
+def test_benchmark_refuses_a_seed_whose_finished_siblings_ran_another_setting(tmp_path):
+    """A seed asked for alone is checked against the finished seeds of its cell in the results folder: after a
+    per-task config file changes, a new seed would otherwise train under a setting its siblings did not, and the
+    folder's mean would mix the two. Fields the method does not read (the oracle's r_θ settings) are not
+    compared."""
+    import dataclasses
+
+    import benchmark
+
+    from torchrl_mlirl.config import run_config
+
+    results = tmp_path / "results"
+    results.mkdir()
+    ran = dataclasses.asdict(run_config("mlirl", "hopper", "medium-expert", 0))
+    ran["penalty_coef"] += 1.0  # seed 0 ran before an edit of the config file
+    (results / "hopper-medium-expert-mlirl-d5-s0.json").write_text(json.dumps({"config": ran}))
+    args = ["--tasks", "hopper", "--methods", "mlirl", "--demos", "5", "--seeds", "1", "--experts", "unused",
+            "--results-dir", str(results), "--runs-dir", str(tmp_path / "runs"),
+            "--results-md", str(tmp_path / "RESULTS.md")]
+    with pytest.raises(SystemExit, match=r"other seeds of these cells.*\n  hopper-medium-expert-mlirl-d5-s0 "
+                                         r"\(penalty_coef: [0-9.]+ there, [0-9.]+ asked\)\n.*pin the old values"):
+        benchmark.main(args)
+    assert not (tmp_path / "runs").exists()  # refused before anything ran
+    # pinning the sibling's value is what the message asks for: then seed 1 would run seed 0's setting
+    a = argparse.Namespace(results_dir=str(results), runs_dir=str(tmp_path / "runs"), set=[
+        f"penalty_coef={ran['penalty_coef']}"], bc_set=[], il_set=[], budget_steps=None, transfer_from="medium-expert")
+    cells = [("hopper", "medium-expert", "mlirl", 5, 1)]
+    assert benchmark.finished_siblings(a, cells) == [("hopper", "medium-expert", "mlirl", 5, 0)]
+    assert benchmark.stale_cells(a, benchmark.finished_siblings(a, cells)) == []
+    # an oracle run differs from today's cell only in an r_θ field it never reads: the same setting
+    oracle = dataclasses.asdict(run_config("oracle", "hopper", "medium-expert", 0))
+    oracle["reward_output"] = "softplus" if oracle["reward_output"] != "softplus" else None
+    (results / "hopper-medium-expert-oracle-d5-s0.json").write_text(json.dumps({"config": oracle}))
+    a.set = []
+    assert benchmark.stale_cells(a, [("hopper", "medium-expert", "oracle", 5, 0)]) == []
 
 
 def grid_args(tmp_path, hopper_random, methods, backend, extra_set=()):
