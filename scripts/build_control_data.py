@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""Data for a task without an expert actor, from a demonstrator that needs no training: a linear controller.
+"""Data for a task without an expert actor, from a demonstrator that needs no neural network: a linear controller.
 
 Writes a D4RL-style dataset (noisy-demonstrator episodes at several noise levels plus uniform-random ones; the
 true reward is stored for scoring only) and a folder of noiseless demonstrations, both in the local TED format
@@ -9,9 +9,11 @@ every loader reads, then prints the ``train_mlirl.py`` command that learns from 
     python scripts/train_mlirl.py --env-id InvertedDoublePendulum-v5 --dataset data/idp/dataset \\
         --demos data/idp/demos --num-demos 5
 
-``--controller lqr`` (default) linearises the MuJoCo simulation about its upright state and solves the LQR
-problem (``torchrl_mlirl.data.controllers``); ``search`` is the quick start's random search for a linear gain.
-Finished folders are kept: rerun with ``--overwrite`` to rebuild.
+``--controller`` (``torchrl_mlirl.data.controllers``): ``lqr`` (default) linearises the MuJoCo simulation about
+its upright state and solves the LQR problem; ``search`` is the quick start's random search for a linear gain;
+``ars`` is augmented random search (a linear policy on normalised observations, trained on the env's reward for
+``--ars-iterations``; for locomotion, e.g. ``--env-id Swimmer-v5``), whose policy is saved as
+``demonstrator.npz`` next to the data. Finished folders are kept: rerun with ``--overwrite`` to rebuild.
 """
 
 from __future__ import annotations
@@ -41,7 +43,9 @@ def parse_noise(items: list[str]) -> tuple[tuple[float, int], ...]:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--env-id", required=True, help="a Gymnasium id, e.g. InvertedDoublePendulum-v5")
-    p.add_argument("--controller", default="lqr", choices=["lqr", "search"])
+    p.add_argument("--controller", default="lqr", choices=["lqr", "search", "ars"])
+    p.add_argument("--ars-iterations", type=int, default=60, help="iterations of augmented random search "
+                                                                  "(--controller ars)")
     p.add_argument("--out", required=True, help="folder for dataset/, demos/ and build.json")
     p.add_argument("--noise", nargs="+", default=["0.1:20000", "0.2:15000", "0.5:10000"], metavar="NOISE:SIZE",
                    help="Gaussian action-noise levels of the demonstrator and the transitions of each")
@@ -60,7 +64,7 @@ def main(argv=None) -> int:
         dataset_exists,
         write_dataset,
     )
-    from torchrl_mlirl.data.controllers import find_linear_controller, lqr_controller
+    from torchrl_mlirl.data.controllers import augmented_random_search, find_linear_controller, lqr_controller
     from torchrl_mlirl.data.demos import DEMO_SEED_LIMIT
     from torchrl_mlirl.tasks import get_task
 
@@ -74,11 +78,17 @@ def main(argv=None) -> int:
         print(f"{out} already holds a build (use --overwrite to rebuild)")
     else:
         t0 = time.perf_counter()
+        extra = {}
         if a.controller == "lqr":
             try:
                 act = lqr_controller(spec.env_id)
             except ValueError as e:
                 raise SystemExit(f"--controller lqr: {e}") from None
+        elif a.controller == "ars":
+            act, curve = augmented_random_search(spec.env_id, a.ars_iterations, seed=a.seed)
+            out.mkdir(parents=True, exist_ok=True)
+            np.savez(out / "demonstrator.npz", M=act.M, mean=act.mean, std=act.std)
+            extra = {"ars_iterations": a.ars_iterations, "ars_curve": [round(r, 2) for r in curve]}
         else:
             K = find_linear_controller(spec.env_id, a.seed)
             def act(obs):
@@ -100,7 +110,7 @@ def main(argv=None) -> int:
                   "terminal_rows": int(data["next", "terminated"].sum()),
                   "dataset_mean_reward": float(data["next", "reward"].mean()),
                   "demo_returns": ep_returns.tolist(), "demo_lengths": torch.bincount(demos["episode"]).tolist(),
-                  "wall_clock_s": time.perf_counter() - t0}
+                  **extra, "wall_clock_s": time.perf_counter() - t0}
         atomic_write_json(report, out / "build.json")
         print(json.dumps({k: v for k, v in report.items() if k != "noise_sizes"}))
     cmd = ["python", "scripts/train_mlirl.py", "--env-id", spec.env_id, "--dataset", str(data_dir), "--demos",

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from torchrl_mlirl.data.build import controller_dataset
-from torchrl_mlirl.data.controllers import linearize, lqr_controller, lqr_gain
+from torchrl_mlirl.data.controllers import augmented_random_search, linearize, lqr_controller, lqr_gain
 from torchrl_mlirl.tasks import make_gym
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -69,3 +69,34 @@ def test_build_control_data_writes_what_train_mlirl_reads(tmp_path, capsys):
     assert build_control_data.main(args) == 0 and "already holds a build" in capsys.readouterr().out
     with pytest.raises(SystemExit, match="NOISE:SIZE"):
         build_control_data.main([*args[:4], "--noise", "0.1", "--overwrite"])
+
+
+def test_augmented_random_search_finds_a_swimmer_gait():
+    pi, curve = augmented_random_search("Swimmer-v5", iterations=8, seed=0, progress=False)
+    assert len(curve) == 8 and curve[-1] > 100 > curve[0]  # the zero gain drifts: about -10 over 1000 steps
+    env = make_gym("Swimmer-v5")  # the returned policy (frozen normalisation) is the one the curve scored
+    obs, _ = env.reset(seed=2**31)
+    ret = 0.0
+    for _ in range(1000):
+        obs, r, *_ = env.step(pi(obs))
+        ret += r
+    assert ret == pytest.approx(curve[-1])
+    a, _ = augmented_random_search("Swimmer-v5", iterations=2, horizon=50, seed=3, progress=False)
+    b, _ = augmented_random_search("Swimmer-v5", iterations=2, horizon=50, seed=3, progress=False)
+    c, _ = augmented_random_search("Swimmer-v5", iterations=2, horizon=50, seed=4, progress=False)
+    assert np.array_equal(a.M, b.M) and np.array_equal(a.std, b.std) and not np.array_equal(a.M, c.M)
+    with pytest.raises(ValueError, match="top=5"):
+        augmented_random_search("Swimmer-v5", directions=4, top=5)
+
+
+def test_build_control_data_with_ars_saves_the_demonstrator(tmp_path):
+    import build_control_data
+
+    out = tmp_path / "swimmer"
+    assert build_control_data.main(["--env-id", "Swimmer-v5", "--controller", "ars", "--ars-iterations", "2",
+                                     "--out", str(out), "--noise", "0.1:200", "--random-size", "100",
+                                     "--demos", "2"]) == 0
+    report = json.loads((out / "build.json").read_text())
+    assert report["controller"] == "ars" and len(report["ars_curve"]) == 2 and report["terminal_rows"] == 0
+    saved = np.load(out / "demonstrator.npz")
+    assert saved["M"].shape == (2, 8) and saved["mean"].shape == saved["std"].shape == (8,)

@@ -1,8 +1,11 @@
-"""Demonstrators that need no training, for the tasks whose upright state a linear controller holds.
+"""Demonstrators that need no neural network: linear controllers, found without (or with very little) training.
 
-``find_linear_controller`` (random search; the quick start's InvertedPendulum-v5) and ``lqr_controller`` (an LQR
+``find_linear_controller`` (random search; the quick start's InvertedPendulum-v5), ``lqr_controller`` (an LQR
 gain about the env's zero state, from a finite-difference linearisation of the MuJoCo simulation; e.g.
-InvertedDoublePendulum-v5, where random search finds nothing in thousands of candidates). Both give numpy
+InvertedDoublePendulum-v5, where random search finds nothing in thousands of candidates) and
+``augmented_random_search`` (Mania, Guy, Recht 2018, "Simple random search provides a competitive approach to
+reinforcement learning", ARS V2-t: a linear policy on running-normalised observations; for locomotion tasks
+such as Swimmer-v5, where it finds a ~355-return gait in a minute of one core). All give numpy
 ``obs → action`` callables in the ``[-1, 1]`` action space of ``make_gym``, the form the dataset builder and
 ``ExpertDemos.from_policy`` take.
 
@@ -17,8 +20,10 @@ Example:
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
+from tqdm.auto import tqdm
 
 from ..tasks import make_gym
 
@@ -121,3 +126,80 @@ def lqr_controller(env_id: str, q_diag: np.ndarray | None = None, r: float = 1.0
         return np.clip((ctrl - mid) / half, -1.0, 1.0).astype(np.float32)
 
     return act
+
+
+@dataclass(frozen=True)
+class LinearPolicy:
+    """``obs → clip(M·(obs − mean)/std, −1, 1)``: the policy ``augmented_random_search`` returns.
+
+    >>> pi = LinearPolicy(np.ones((1, 2)), np.zeros(2), np.ones(2))
+    >>> pi(np.array([0.3, 2.0], dtype=np.float32))           # [act_dim], clipped into [-1, 1]
+    array([1.], dtype=float32)
+    """
+
+    M: np.ndarray
+    """Gain ``[act_dim, obs_dim]`` on the normalised observation."""
+    mean: np.ndarray
+    """Observation mean ``[obs_dim]`` (frozen at the end of the search)."""
+    std: np.ndarray
+    """Observation std ``[obs_dim]`` (frozen at the end of the search)."""
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        return np.clip((np.asarray(obs, np.float64) - self.mean) / self.std @ self.M.T, -1.0, 1.0).astype(np.float32)
+
+
+def augmented_random_search(env_id: str, iterations: int = 60, directions: int = 8, top: int = 4,
+                            step_size: float = 0.02, noise: float = 0.03, seed: int = 0,
+                            horizon: int | None = None, min_std: float = 1e-2,
+                            progress: bool = True) -> tuple[LinearPolicy, list[float]]:
+    """ARS V2-t (Mania et al. 2018, Algorithm 2): per iteration, ``directions`` Gaussian perturbations ``δ`` of
+    the gain ``M``, each rolled out as ``M ± noise·δ`` from one shared env seed; the ``top`` directions by
+    ``max(r₊, r₋)`` move ``M`` by ``step_size / (top·σ_r) · Σ (r₊ − r₋) δ`` (``σ_r``: the std of their
+    ``2·top`` returns). Observations are normalised by the running mean and std of every state visited so far
+    (floored at ``min_std``), which are frozen in the returned policy. Returns ``(policy, curve)``, ``curve`` the
+    return of the current policy after each iteration on one fixed evaluation seed. Deterministic given
+    ``seed``; ``horizon`` (default: the env's episode limit) caps each rollout.
+
+    >>> pi, curve = augmented_random_search("Swimmer-v5", iterations=2, horizon=50, progress=False)
+    >>> pi.M.shape, len(curve)                               # [act_dim, obs_dim], one return per iteration
+    ((2, 8), 2)
+    """
+    if min(iterations, directions, top) < 1 or top > directions:
+        raise ValueError(f"augmented_random_search needs iterations, directions >= 1 and 1 <= top <= directions, "
+                         f"got iterations={iterations}, directions={directions}, top={top}")
+    env = make_gym(env_id)
+    horizon = horizon or (env.spec.max_episode_steps if env.spec and env.spec.max_episode_steps else 1000)
+    obs_dim, act_dim = env.observation_space.shape[0], env.action_space.shape[0]
+    rng = np.random.default_rng(seed)
+    count, total, total_sq = 0, np.zeros(obs_dim), np.zeros(obs_dim)
+
+    def rollout(pi: LinearPolicy, env_seed: int, record: bool) -> float:
+        nonlocal count, total, total_sq
+        obs, _ = env.reset(seed=env_seed)
+        ret = 0.0
+        for _ in range(horizon):
+            if record:
+                count, total, total_sq = count + 1, total + obs, total_sq + obs.astype(np.float64) ** 2
+            obs, r, term, trunc, _ = env.step(pi(obs))
+            ret += float(r)
+            if term or trunc:
+                break
+        return ret
+
+    M, mean, std = np.zeros((act_dim, obs_dim)), np.zeros(obs_dim), np.ones(obs_dim)
+    curve = []
+    for _ in tqdm(range(iterations), desc=f"ARS {env_id}", disable=not progress):
+        deltas = rng.normal(size=(directions, act_dim, obs_dim))
+        plus, minus = np.zeros(directions), np.zeros(directions)
+        for k in range(directions):
+            env_seed = int(rng.integers(2**31))
+            plus[k] = rollout(LinearPolicy(M + noise * deltas[k], mean, std), env_seed, True)
+            minus[k] = rollout(LinearPolicy(M - noise * deltas[k], mean, std), env_seed, True)
+        best = np.argsort(-np.maximum(plus, minus), kind="stable")[:top]
+        sigma = np.concatenate([plus[best], minus[best]]).std()
+        M = M + step_size / (top * max(sigma, 1e-8)) * np.einsum("k,kij->ij", plus[best] - minus[best], deltas[best])
+        mean = total / count
+        std = np.sqrt(np.maximum(total_sq / count - mean**2, 0.0)).clip(min_std)
+        curve.append(rollout(LinearPolicy(M, mean, std), 2**31 + seed, False))
+    env.close()
+    return LinearPolicy(M, mean, std), curve
