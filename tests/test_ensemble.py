@@ -77,6 +77,11 @@ def test_save_load_identical_predictions(fitted, tmp_path):
     a = model.sample_step(obs, act, generator=torch.Generator().manual_seed(3))
     b = loaded.sample_step(obs, act, generator=torch.Generator().manual_seed(3))
     assert torch.equal(a["next_observation"], b["next_observation"])
+    # the fingerprint names the weights: equal after a round trip, different after any change, even a buffer's
+    assert loaded.fingerprint() == model.fingerprint()
+    with torch.no_grad():
+        loaded.input_std[0] += 1e-6
+    assert loaded.fingerprint() != model.fingerprint()
 
 
 def test_nan_in_data_gives_clear_error(hopper_random):

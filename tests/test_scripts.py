@@ -581,6 +581,12 @@ def test_world_model_fit_runs_once_for_runs_side_by_side(hopper_random, tmp_path
     assert all(isinstance(m, GaussianEnsemble) for m in models)
     for a, b in zip(models[0].state_dict().values(), models[1].state_dict().values()):
         torch.testing.assert_close(a, b)
+    # the fitted and the read model carry the same record of the fit, which a run's summary reports
+    assert models[0].fingerprint() == models[1].fingerprint()
+    assert models[0].fit_record == models[1].fit_record
+    rec = models[0].fit_record
+    assert rec["file"] == "wm.pt" and rec["epochs"] >= 1
+    assert 0 < rec["holdout_mse_best"] <= rec["holdout_mse_elites"] and rec["target_variance"] > 0
 
 
 def test_train_mlirl_fit_only_fits_and_stops(hopper_random, tmp_path, capsys):

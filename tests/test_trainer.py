@@ -43,6 +43,7 @@ def test_runs_and_writes_summary(parts, tmp_path):
               "curve"):
         assert k in on_disk, k
     assert on_disk["method"] == "mlirl" and on_disk["num_demos"] == 3
+    assert on_disk["world_model"]["fingerprint"] == parts[2].fingerprint()  # which world model the run used
     assert on_disk["percent_of_demonstrator"] == pytest.approx(100 * s["final_return"] / s["demonstrator_return"])
     assert -1 <= on_disk["reward_pearson"] <= 1
     final = tr.state["history"][-1]  # reward recovery: the final evaluation's correlations

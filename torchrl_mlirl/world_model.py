@@ -22,7 +22,7 @@ from pathlib import Path
 
 from tensordict import TensorDict
 
-from .checkpoint import file_lock, seed_everything
+from .checkpoint import file_lock, safe_load, seed_everything
 from .config import MLIRLConfig
 from .device import resolve_device
 from .modules import FitConfig, GaussianEnsemble
@@ -74,7 +74,9 @@ def get_world_model(transitions: TensorDict, cfg: MLIRLConfig, path: str | Path,
     with file_lock(path.with_suffix(".lock")):
         if path.exists():
             print(f"world model: reusing {path}", flush=True)
-            return GaussianEnsemble.load(path).to(resolve_device(cfg.device))
+            wm = GaussianEnsemble.load(path).to(resolve_device(cfg.device))
+            wm.fit_record = _fit_record(safe_load(path)["extra"].get("report"), path)
+            return wm
         spec = get_task(cfg.task)
         seed_everything(model_seed(cfg))
         wm = GaussianEnsemble(spec.obs_dim, spec.act_dim, cfg.num_members, cfg.num_elites, cfg.model_hidden,
@@ -83,9 +85,23 @@ def get_world_model(transitions: TensorDict, cfg: MLIRLConfig, path: str | Path,
                         max_epochs=cfg.model_max_epochs, patience=cfg.model_patience, seed=model_seed(cfg),
                         bf16=cfg.model_bf16, checkpoint_path=None if fit_path is None else str(fit_path))
         report = wm.fit(transitions, fit)
-        wm.save(path, report=json.dumps({"holdout_mse": report.holdout_mse, "elites": report.elites,
-                                         "epochs": report.epochs, "target_variance": report.target_variance,
-                                         "wall_clock_s": report.wall_clock_s}))
+        saved = json.dumps({"holdout_mse": report.holdout_mse, "elites": report.elites, "epochs": report.epochs,
+                            "target_variance": report.target_variance, "wall_clock_s": report.wall_clock_s})
+        wm.save(path, report=saved)
+        wm.fit_record = _fit_record(saved, path)
         print(f"world model: {report.epochs} epochs, holdout MSE {min(report.holdout_mse):.4g} "
               f"(target variance {report.target_variance:.4g}), saved to {path}", flush=True)
         return wm
+
+
+def _fit_record(report: str | None, path: Path) -> dict:
+    """What a run's summary records of its world model's fit (``summary["world_model"]``): the cache file's name,
+    and, from the fit report saved in it, the epochs, the best holdout MSE (mean over the elites and the best
+    member) and the target variance it compares with."""
+    out: dict = {"file": path.name}
+    if report:
+        rep = json.loads(report)
+        mse = [rep["holdout_mse"][i] for i in rep["elites"]]
+        out.update(epochs=rep["epochs"], holdout_mse_elites=sum(mse) / len(mse), holdout_mse_best=min(mse),
+                   target_variance=rep["target_variance"])
+    return out

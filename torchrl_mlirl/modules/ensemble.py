@@ -20,6 +20,7 @@ Example:
 
 from __future__ import annotations
 
+import hashlib
 import math
 import os
 from collections.abc import Sequence
@@ -99,6 +100,9 @@ class GaussianEnsemble(nn.Module):
         self.register_buffer("input_mean", torch.zeros(in_dim))
         self.register_buffer("input_std", torch.ones(in_dim))
         self.register_buffer("elites", torch.arange(self.num_elites))
+        self.fit_record: dict | None = None
+        """What is known of the fit that made these weights (set by ``torchrl_mlirl.world_model.get_world_model``;
+        a run's summary records it), or ``None``."""
 
     # ----------------------------------------------------------------------------------------- forward
     def config(self) -> dict:
@@ -282,3 +286,18 @@ class GaussianEnsemble(nn.Module):
         model = cls(**ck["config"])
         model.load_state_dict(ck["state_dict"])
         return model
+
+    def fingerprint(self) -> str:
+        """A short hash of the weights and buffers (12 hex digits): two runs report the same one exactly when they
+        ran on bit-identical world models (a refit on another machine or thread count may differ in rounding).
+
+        Example:
+            >>> m = GaussianEnsemble(obs_dim=3, act_dim=1, num_members=2, num_elites=1, hidden=(8,))
+            >>> m.fingerprint() == m.fingerprint(), len(m.fingerprint())
+            (True, 12)
+        """
+        digest = hashlib.sha1()
+        for name, tensor in sorted(self.state_dict().items()):
+            digest.update(name.encode())
+            digest.update(tensor.detach().cpu().reshape(-1).contiguous().view(torch.uint8).numpy().tobytes())
+        return digest.hexdigest()[:12]

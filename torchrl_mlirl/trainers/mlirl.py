@@ -114,6 +114,7 @@ class MLIRLTrainer:
         self.device = resolve_device(cfg.device)
         self._check_inputs(transitions, demos, world_model)
         self.world_model = world_model.to(self.device).requires_grad_(False)
+        self.world_model_record = {"fingerprint": world_model.fingerprint(), **(world_model.fit_record or {})}
         self.demos = demos
         # the order below is the order in which the networks draw their initial weights from the seeded RNG
         self._build_sac()
@@ -559,7 +560,7 @@ class MLIRLTrainer:
             reward_spearman_expert=final.get("reward_spearman_expert"),
             reward_spearman_dataset=final.get("reward_spearman_dataset"),
             sac_updates=st["sac_updates"], reward_steps=st["reward_steps"], iterations=st["iteration"],
-            wall_clock_s=st["wall_clock_s"], config=self.cfg.to_dict(),
+            wall_clock_s=st["wall_clock_s"], world_model=self.world_model_record, config=self.cfg.to_dict(),
             **({} if self.clare_stats is None else {"clare": self.clare_stats}),
         )
 
