@@ -44,6 +44,18 @@ def test_reference_table_values():
     assert run_config("bc", "hopper", "medium-expert", overrides={"num_steps": 7}).num_steps == 7
 
 
+def test_tasks_outside_the_four_read_their_cell_files():
+    """The measured settings of the two custom tasks (benchmarks/results/custom_tasks/) are their cell files; a
+    task without one reads generic.json."""
+    for env_id, softplus in (("InvertedDoublePendulum-v5", True), ("Swimmer-v5", False)):
+        c = load_config(get_task(env_id).name, "medium-expert")
+        assert (c.num_iters, c.model_max_epochs, c.model_seed, c.num_cells) == (60, 50, 0, (64, 64)), env_id
+        assert (c.num_members, c.horizon, c.penalty, c.penalty_coef) == (7, 5, "max_aleatoric", 1.0), env_id
+        assert (c.reward_output == "softplus") is softplus, env_id
+    other = load_config(get_task("Swimmer-v5").name, "medium")  # no swimmer_v5-medium.json: the generic config
+    assert (other.num_iters, other.num_cells) == (MLIRLConfig().num_iters, MLIRLConfig().num_cells)
+
+
 def test_overrides_and_unknown_keys(tmp_path):
     cfg = load_config("hopper", "medium", overrides={"num_iters": 3, "num_cells": [64, 64]})
     assert cfg.num_iters == 3 and cfg.num_cells == (64, 64)
