@@ -39,8 +39,10 @@ def test_reference_table_values():
             assert (c.num_iters, c.model_max_epochs, c.model_seed) == (budget, epochs, 0), (task, ds)
             assert c.num_iters * c.sac_updates_per_iter <= 300_000  # the cap
             assert run_config("bc", task, ds).num_steps == run_config("valuedice", task, ds).num_steps == budget * 1000
-    h = load_config("hopper", "medium-expert")  # the hopper-mlirl trajectory_estimator row's setting
-    assert (h.num_members, h.real_ratio, h.critic_layer_norm, h.reward_estimator) == (7, 0.5, True, "trajectory")
+    for ds in ("medium", "medium-replay", "medium-expert"):  # the hopper-mlirl softplus_trajectory row's setting
+        h = load_config("hopper", ds)
+        assert (h.num_members, h.real_ratio, h.critic_layer_norm, h.reward_estimator, h.reward_output) == (
+            7, 0.5, True, "trajectory", "softplus"), ds
     assert run_config("bc", "hopper", "medium-expert", overrides={"num_steps": 7}).num_steps == 7
 
 
