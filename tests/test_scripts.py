@@ -539,6 +539,7 @@ def test_train_mlirl_same_seed_same_run(hopper_random, tmp_path):
         summary = json.loads((tmp_path / f"run{i}" / "summary.json").read_text())
         for k in ("wall_clock_s", "git_commit", "git_commits"):
             summary.pop(k, None)
+        assert summary["world_model"].pop("file") == wm.name  # named by its dataset's path: one per copy
         runs.append((safe_load(wm), summary))
     (w0, s0), (w1, s1) = runs
     assert w0["state_dict"].keys() == w1["state_dict"].keys()
