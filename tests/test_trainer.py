@@ -235,10 +235,11 @@ def test_load_reward_gives_the_learned_reward(parts, tmp_path):
 def test_model_estimate_is_logged_and_leaves_training_unchanged(parts, tmp_path):
     """Each evaluation logs the policy's world-model return under the training reward (no true reward); the
     summary reports the evaluation it would select in the L10 window; training is the same with it off."""
-    off = make(parts, tmp_path / "off", model_eval_rollouts=0, eval_last=2)
+    linear = dict(reward_output=None)  # r_θ's last layer zeroed below gives r_θ = 0 (softplus would give ln 2)
+    off = make(parts, tmp_path / "off", model_eval_rollouts=0, eval_last=2, **linear)
     s_off = off.train()
     off.close()
-    on = make(parts, tmp_path / "on", model_eval_rollouts=6, eval_last=2)
+    on = make(parts, tmp_path / "on", model_eval_rollouts=6, eval_last=2, **linear)
     s = on.train()
     on.close()
     assert all(torch.equal(a, b) for a, b in zip(params(on), params(off)))
