@@ -289,7 +289,7 @@ class GaussianEnsemble(nn.Module):
 
     def fingerprint(self) -> str:
         """A short hash of the weights and buffers (12 hex digits): two runs report the same one exactly when they
-        ran on bit-identical world models (a refit on another machine or thread count may differ in rounding).
+        ran on bit-identical world models (a refit on another machine, or on a dataset rebuilt there, may differ).
 
         Example:
             >>> m = GaussianEnsemble(obs_dim=3, act_dim=1, num_members=2, num_elites=1, hidden=(8,))
