@@ -67,6 +67,9 @@ def test_builder_rebuilds_medium_from_the_saved_policy_without_sac(experts_dir, 
     a, b = load_transitions(cache / "hopper" / "medium"), load_transitions(fresh / "hopper" / "medium")
     assert torch.equal(a["action"], b["action"]) and torch.equal(a["next", "reward"], b["next", "reward"])
     assert m["datasets"]["medium-expert"]["size"] == 2100
+    # the same command again (the policy file now also in the cache's sac folder) trains nothing either
+    build_task("hopper", experts_dir, fresh, tiny_build_config(medium_policy=str(man)))
+    assert not (fresh / "hopper" / "sac" / "checkpoint.pt").exists()
     # medium-replay later, on its own: the SAC run is redone for its buffer, and the policy that made medium stays
     policy = fresh / "hopper" / "sac" / "medium_policy.pt"
     before, stamp = policy.read_bytes(), os.path.getmtime(fresh / "hopper" / "medium" / "info.json")

@@ -193,7 +193,10 @@ def build_task(
             record = (_read_json(policy_file.parent / f"{spec.name}.json") or {}).get("medium_policy", {})
             manifest["medium_policy"] = {**record, "source": str(policy_file)}
             save_manifest()
-        elif not (dataset_exists(root / "medium-replay") and (sac_dir / "medium_policy.pt").exists()):
+        elif (("medium-replay" in need and not dataset_exists(root / "medium-replay"))
+              or ("medium" in need and not dataset_exists(root / "medium")
+                  and not (sac_dir / "medium_policy.pt").exists())):
+            # SAC only for a missing replay buffer, or for a medium policy that is nowhere yet
             t0 = time.perf_counter()
             # medium-replay alone, next to a medium dataset already rolled out from a recorded policy: the SAC run
             # is redone for its replay buffer, and the recorded policy (which made medium) stays as it is
