@@ -1,6 +1,7 @@
 """The learned termination (issue #18): ``TerminationPredictor``, ``MLIRLConfig.termination`` and its use in
 the trainer, the model env and ``scripts/train_mlirl.py``."""
 
+import copy
 import functools
 import sys
 from pathlib import Path
@@ -51,6 +52,31 @@ def test_predictor_learns_the_hopper_termination(hopper_random, fitted):
     short = TerminationFitConfig(seed=3, max_steps=100, eval_every=50)
     a, b = (TerminationPredictor(11).fit(hopper_random[:4500], short) for _ in range(2))
     assert (a.threshold, a.holdout_loss, a.steps) == (b.threshold, b.holdout_loss, 100)
+
+
+def test_faces_terminate_beyond_the_data_where_the_classifier_does_not(hopper_random, fitted):
+    pred, report = fitted
+    # the random Hopper falls backwards: the angle's low side is a face at the non-terminal rows' lowest angle
+    # (-0.2 in the env), found with the rows that cross it
+    train = hopper_random[:4500]
+    healthy = train["next", "observation"][~train["next", "terminated"].reshape(-1)]
+    low = {f["coordinate"]: f for f in report.faces if f["side"] == "low"}
+    assert 1 in low and low[1]["terminals_beyond"] > 50 and -0.2 <= low[1]["bound"] < -0.19
+    assert low[1]["bound"] >= healthy[:, 1].min().item()  # the bound comes from the train split only
+    assert pred.face_low[1].item() == low[1]["bound"]
+    # far beyond the data, where a classifier has never seen a state: the face still terminates
+    state = healthy[:1].clone()
+    fallen = state.clone()
+    fallen[0, 1] = -1.5
+    blind = copy.deepcopy(pred)  # the same predictor without its classifier
+    blind.threshold.fill_(float("inf"))
+    assert not blind(state).item() and blind(fallen).item()
+    # without faces: none are set, none reported, and the cache key drops the face fields
+    plain = TerminationPredictor(11)
+    rep = plain.fit(train, TerminationFitConfig(seed=0, max_steps=100, faces=False))
+    assert rep.faces == [] and torch.isinf(plain.face_low).all() and torch.isinf(plain.face_high).all()
+    assert "faces" not in TerminationFitConfig(faces=False).cache_key()
+    assert TerminationFitConfig().cache_key()["faces"] is True
 
 
 def test_output_contract_shapes_dtypes_and_non_finite(fitted):
@@ -110,6 +136,12 @@ def test_save_load_round_trip(fitted, hopper_random, tmp_path):
     obs = hopper_random["next", "observation"]
     assert torch.equal(loaded(obs), pred(obs)) and torch.equal(loaded.logits(obs), pred.logits(obs))
     assert loaded.threshold.item() == report.threshold and loaded.report == pred.report
+    assert torch.equal(loaded.face_low, pred.face_low) and torch.equal(loaded.face_high, pred.face_high)
+    # a file written before faces existed (no face buffers) loads with none
+    raw["state_dict"] = {k: v for k, v in raw["state_dict"].items() if not k.startswith("face_")}
+    torch.save(raw, path)
+    old = TerminationPredictor.load(path)
+    assert torch.isinf(old.face_low).all() and torch.equal(old.logits(obs), pred.logits(obs))
 
 
 def test_config_field_and_its_resolution(hopper_random, tmp_path, capsys):

@@ -63,6 +63,10 @@ class MLIRLConfig:
     model and caches it next to it; ``"never"`` when the dataset has no terminal transition); ``"none"`` or
     ``"never"``: none (only non-finite states end); or a function's name (``register_termination``). See
     ``torchrl_mlirl.modules.resolve_termination``."""
+    termination_faces: bool = True
+    """With ``termination="learned"``: the predictor also terminates beyond the dataset's non-terminal range on
+    each coordinate side that terminal rows cross (``TerminationFitConfig.faces``). Off: the classifier alone,
+    which missed most terminal states of hopper's model rollouts (``benchmarks/diagnostics/learned_termination.md``)."""
     # ------------------------------------------------------------------ policy phase (model-based SAC)
     horizon: int = 5
     """Model rollout length h."""
@@ -218,12 +222,15 @@ def upgrade_config(saved: dict | None) -> dict | None:
     """A config saved by an earlier version (a checkpoint's or a summary's ``config``) under today's field names,
     so that its runs resume and transfer: ``dataset`` → ``dataset_type``; ``reward_source`` (``learned`` /
     ``true`` / ``fixed``) with ``reward_objective`` (``mlirl`` / ``clare``) → ``method`` (``mlirl``, ``clare``,
-    ``oracle``, ``transfer``). Today's configs (and ``None``, a checkpoint without one) pass unchanged.
+    ``oracle``, ``transfer``); a learned termination without ``termination_faces`` ran without faces
+    (``termination_faces=False``). Today's configs (and ``None``, a checkpoint without one) pass unchanged.
 
     >>> upgrade_config({"dataset": "medium", "reward_source": "learned", "reward_objective": "clare", "lr": 1e-3})
     {'lr': 0.001, 'dataset_type': 'medium', 'method': 'clare'}
     >>> upgrade_config({"dataset": "medium", "reward_source": "true"})["method"]
     'oracle'
+    >>> upgrade_config({"task": "hopper", "termination": "learned"})["termination_faces"]
+    False
     """
     if saved is None:
         return None
@@ -233,6 +240,14 @@ def upgrade_config(saved: dict | None) -> dict | None:
     if "reward_source" in saved:
         method = _LEGACY_METHODS[saved["reward_source"]]
         out["method"] = saved.get("reward_objective", "mlirl") if method == "mlirl" else method
+    if "termination_faces" not in saved and "task" in saved:
+        from .modules.termination import termination_name  # lazy: modules import this module's neighbours
+
+        try:
+            if termination_name(saved.get("termination"), saved["task"]) == "learned":
+                out["termination_faces"] = False
+        except ValueError:  # a task or termination this checkout does not know: left as it is
+            pass
     return out
 
 

@@ -79,13 +79,14 @@ def load_run_demos(task: str, num_demos: int, heldout_demos: int = 2, seed: int 
 def prepare_world_model(cfg, dataset: str | None = None, root: str | None = None):
     """The run's dataset, world model and rollout termination: ``(transitions, world_model, termination_fn)``.
     A ``"learned"`` termination is fitted (or read from its cache file next to the world model) first."""
-    from .modules.termination import predictor_path, resolve_termination
+    from .modules.termination import TerminationFitConfig, predictor_path, resolve_termination
 
     source, transitions = load_run_dataset(cfg.task, cfg.dataset_type, dataset, root)
     wm_path, fit_path = world_model_files(source, cfg)
-    term_path = predictor_path(wm_path.parent, f"{cfg.task}-{cfg.dataset_type}", source, model_seed(cfg))
+    fit = TerminationFitConfig(faces=cfg.termination_faces)
+    term_path = predictor_path(wm_path.parent, f"{cfg.task}-{cfg.dataset_type}", source, model_seed(cfg), fit=fit)
     termination_fn = resolve_termination(cfg.termination, cfg.task, transitions, path=term_path,
-                                         seed=model_seed(cfg))
+                                         seed=model_seed(cfg), fit=fit)
     return transitions, get_world_model(transitions, cfg, wm_path, fit_path), termination_fn
 
 

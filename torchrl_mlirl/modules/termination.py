@@ -6,6 +6,11 @@ derived from its Gymnasium id), :class:`TerminationPredictor` learns ``P(termina
 ``(s, a, s')``) and on per-coordinate ReLU units (:class:`CoordinateUnits`), trained with BCE (optionally
 class-weighted), a seeded stratified holdout split (terminals are rare, ~0.1–2% of the rows: both sides get
 their share), early stopping on the holdout loss and a decision threshold that maximises the holdout F1.
+Its *faces* add a rule learned from the same flags: on each coordinate side that terminal rows cross (a value
+beyond the range of all the non-terminal rows), states beyond that range terminate. A MuJoCo termination is a
+state leaving a box (a height, an angle), and the model's rollouts go where the classifier has no data: on the
+states of hopper ML-IRL runs in their world model, the classifier alone caught 19% of the terminal states, the
+faces all of them (``benchmarks/diagnostics/learned_termination.md``).
 Called on ``next_obs [*B, d]`` it returns ``terminated [*B, 1]`` (bool), the contract of
 ``torchrl_mlirl.envs.termination``, so it goes wherever a termination function does (``EnsembleModelEnv``,
 ``MLIRLTrainer(..., termination_fn=...)``). :func:`resolve_termination` turns ``MLIRLConfig.termination`` into
@@ -79,18 +84,32 @@ class TerminationFitConfig:
     Unweighted by default: the rarity of terminals is handled by the threshold (the holdout's max F1), and
     balanced weighting drew a blurrier boundary on hopper medium-expert
     (``benchmarks/diagnostics/learned_termination.md``)."""
+    faces: bool = True
+    """Also terminate beyond the non-terminal rows' range on each coordinate side that at least
+    ``face_min_terminals`` terminal rows of the train split cross (see :class:`TerminationPredictor`)."""
+    face_min_terminals: int = 1
+    """Terminal rows beyond a coordinate side's non-terminal range for that side to become a face."""
     seed: int = 0
     """Seed of the initial weights, the split and the minibatch order."""
+
+    def cache_key(self) -> dict:
+        """The fields that identify a fit (the face fields only with ``faces``, so that the cache files of
+        predictors fitted before faces existed still match ``faces=False``)."""
+        key = dataclasses.asdict(self)
+        if not self.faces:
+            del key["faces"], key["face_min_terminals"]
+        return key
 
 
 @dataclass
 class TerminationReport:
     precision: float
-    """Holdout precision at the chosen threshold (against the dataset's flags)."""
+    """Holdout precision of the predictor (the classifier at the chosen threshold, or the faces), against the
+    dataset's flags."""
     recall: float
-    """Holdout recall at the chosen threshold."""
+    """Holdout recall of the predictor."""
     f1: float
-    """Holdout F1 at the chosen threshold (the threshold maximises it)."""
+    """Holdout F1 of the predictor (the threshold maximises it, given the faces)."""
     threshold: float
     """Decision threshold on the logit (``terminated = logit > threshold``)."""
     positives: int
@@ -109,6 +128,9 @@ class TerminationReport:
     """Gradient steps run."""
     history: list[dict] = field(default_factory=list)
     """Per holdout evaluation: the steps so far, the mean train loss since the last one, the holdout loss."""
+    faces: list[dict] = field(default_factory=list)
+    """One entry per face: ``coordinate`` (of the inputs), ``side`` (``"low"``: terminated below ``bound``;
+    ``"high"``: above), ``bound`` and ``terminals_beyond`` (train terminal rows beyond it)."""
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -141,10 +163,11 @@ class CoordinateUnits(nn.Module):
 
 
 class TerminationPredictor(nn.Module):
-    """``next_obs [*B, d] → terminated [*B, 1]`` (bool): a ReLU MLP classifier on normalised inputs.
+    """``next_obs [*B, d] → terminated [*B, 1]`` (bool): a ReLU MLP classifier on normalised inputs, and faces.
 
     ``logit = MLP([x, CoordinateUnits(x)])`` with ``x`` the normalised next observation; terminated iff
-    ``logit > threshold`` (set by :meth:`fit`) or any input is non-finite.
+    ``logit > threshold`` (set by :meth:`fit`), or an input lies beyond a face (``x_j < face_low_j`` or
+    ``x_j > face_high_j``, raw inputs; ±inf where a side is no face), or any input is non-finite.
 
     Args:
         obs_dim: observation size ``d``.
@@ -156,7 +179,8 @@ class TerminationPredictor(nn.Module):
             ``s'`` only). The MuJoCo tasks terminate on the state reached: the default, ``s'`` alone,
             suffices there.
 
-    Before :meth:`fit` the threshold is ``+inf`` (nothing but non-finite states terminates). Inputs are
+    Before :meth:`fit` the threshold is ``+inf`` and there is no face (nothing but non-finite states
+    terminates). Inputs are
     normalised with the train split's mean and std and clipped to ±10; rows with any non-finite input are
     always terminated.
     """
@@ -178,6 +202,8 @@ class TerminationPredictor(nn.Module):
         self.register_buffer("input_mean", torch.zeros(in_dim))
         self.register_buffer("input_std", torch.ones(in_dim))
         self.register_buffer("threshold", torch.tensor(float("inf")))
+        self.register_buffer("face_low", torch.full((in_dim,), -float("inf")))
+        self.register_buffer("face_high", torch.full((in_dim,), float("inf")))
         self.report: dict | None = None  # the last fit's TerminationReport as a dict (saved with the weights)
 
     def config(self) -> dict:
@@ -210,13 +236,27 @@ class TerminationPredictor(nn.Module):
         """The classifier's logit ``[*B, 1]`` (``terminated = logit > threshold``, or a non-finite input)."""
         return self._logits(self._inputs(next_obs, obs, action))
 
+    def _beyond_faces(self, x: torch.Tensor) -> torch.Tensor:
+        return ((x < self.face_low) | (x > self.face_high)).any(-1, keepdim=True)
+
     def forward(self, next_obs: torch.Tensor, obs: torch.Tensor | None = None,
                 action: torch.Tensor | None = None) -> torch.Tensor:
         """``terminated [*B, 1]`` (bool) for ``next_obs [*B, d]`` (and ``obs``, ``action`` with
         ``transition_inputs``)."""
         with torch.no_grad():
             x = self._inputs(next_obs, obs, action)
-            return (self._logits(x) > self.threshold) | ~torch.isfinite(x).all(-1, keepdim=True)
+            return ((self._logits(x) > self.threshold) | self._beyond_faces(x)
+                    | ~torch.isfinite(x).all(-1, keepdim=True))
+
+    def _fit_faces(self, x: torch.Tensor, y: torch.Tensor, min_terminals: int) -> list[dict]:
+        """Set the faces from train inputs ``x [N, D]`` and flags ``y [N]``; returns their report entries."""
+        lo, hi = x[~y].min(0).values, x[~y].max(0).values
+        below, above = (x[y] < lo).sum(0), (x[y] > hi).sum(0)
+        self.face_low.copy_(torch.where(below >= min_terminals, lo, -torch.inf))
+        self.face_high.copy_(torch.where(above >= min_terminals, hi, torch.inf))
+        return [{"coordinate": j, "side": side, "bound": float(bound[j]), "terminals_beyond": int(n[j])}
+                for j in range(x.shape[-1])
+                for side, bound, n in (("low", lo, below), ("high", hi, above)) if n[j] >= min_terminals]
 
     # ----------------------------------------------------------------------------------------- fit
     def _dataset(self, transitions: TensorDict) -> tuple[torch.Tensor, torch.Tensor]:
@@ -307,16 +347,20 @@ class TerminationPredictor(nn.Module):
             if progress is not None:
                 progress(history[-1])
         self.load_state_dict({**self.state_dict(), **best_state})
+        faces = self._fit_faces(xt, yt.squeeze(-1).bool(), cfg.face_min_terminals) if cfg.faces else []
         with torch.no_grad():
             logits = self._logits(xh).squeeze(-1)
-        thr, (precision, recall, f1) = best_f1_threshold(logits, y[hold_idx])
+        beyond = self._beyond_faces(xh).squeeze(-1)
+        # the threshold that maximises the holdout F1 of classifier and faces together (+inf: faces alone)
+        thr, _ = best_f1_threshold(torch.where(beyond, torch.inf, logits), y[hold_idx])
         self.threshold.fill_(thr)
+        precision, recall, f1 = binary_scores((logits > thr) | beyond, y[hold_idx])
         report = TerminationReport(
             precision=precision, recall=recall, f1=f1, threshold=thr, positives=n_pos,
             epochs=step * cfg.batch_size / len(train_idx), train_size=len(train_idx),
             holdout_size=len(hold_idx), holdout_positives=int(yh.sum()), holdout_loss=best_loss,
             pos_weight=float(pos_weight), wall_clock_s=time.perf_counter() - t_start, steps=step,
-            history=history)
+            history=history, faces=faces)
         self.report = report.to_dict()
         return report
 
@@ -334,7 +378,7 @@ class TerminationPredictor(nn.Module):
     def load(cls, path: str | os.PathLike) -> TerminationPredictor:
         ck = safe_load(path)
         model = cls(**ck["config"])
-        model.load_state_dict(ck["state_dict"])
+        model.load_state_dict({**model.state_dict(), **ck["state_dict"]})  # files from before faces have none
         model.report = ck.get("report")
         return model
 
@@ -381,7 +425,7 @@ def predictor_path(folder: str | os.PathLike, name: str, dataset: str, seed: int
     settings), ``folder/<name>-termination-<digest>.pt``."""
     fit = fit or TerminationFitConfig()
     key = {"dataset": dataset, "seed": int(seed), "hidden": list(hidden), "units": DEFAULT_COORDINATE_UNITS,
-           "fit": {**dataclasses.asdict(fit), "seed": int(seed)}}
+           "fit": {**fit.cache_key(), "seed": int(seed)}}
     digest = hashlib.sha1(json.dumps(key, sort_keys=True).encode()).hexdigest()[:10]
     return Path(folder) / f"{name}-termination-{digest}.pt"
 
@@ -481,6 +525,8 @@ def resolve_termination(setting: str | None, task, transitions: TensorDict | Non
 def _summary(report: dict | None) -> str:
     if not report:
         return "no fit report"
+    faces = ", ".join(f"x{f['coordinate']} {'<' if f['side'] == 'low' else '>'} {f['bound']:.4g}"
+                      for f in report.get("faces", []))
     return (f"holdout precision {report['precision']:.3f}, recall {report['recall']:.3f}, "
             f"F1 {report['f1']:.3f} on {report['holdout_positives']} terminal of {report['holdout_size']}, "
-            f"{report['steps']} steps")
+            f"{report['steps']} steps; faces: {faces or 'none'}")
