@@ -75,6 +75,11 @@ def test_faces_terminate_beyond_the_data_where_the_classifier_does_not(hopper_ra
     plain = TerminationPredictor(11)
     rep = plain.fit(train, TerminationFitConfig(seed=0, max_steps=100, faces=False))
     assert rep.faces == [] and torch.isinf(plain.face_low).all() and torch.isinf(plain.face_high).all()
+    refit = copy.deepcopy(pred)  # a refit without faces drops those of the earlier fit
+    refit.fit(train, TerminationFitConfig(seed=0, max_steps=100, faces=False))
+    assert torch.isinf(refit.face_low).all() and refit.report["faces"] == []
+    with pytest.raises(ValueError, match="face_min_terminals must be >= 1"):
+        plain.fit(train, TerminationFitConfig(face_min_terminals=0))
     assert "faces" not in TerminationFitConfig(faces=False).cache_key()
     assert TerminationFitConfig().cache_key()["faces"] is True
 

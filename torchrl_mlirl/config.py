@@ -66,7 +66,8 @@ class MLIRLConfig:
     termination_faces: bool = True
     """With ``termination="learned"``: the predictor also terminates beyond the dataset's non-terminal range on
     each coordinate side that terminal rows cross (``TerminationFitConfig.faces``). Off: the classifier alone,
-    which missed most terminal states of hopper's model rollouts (``benchmarks/diagnostics/learned_termination.md``)."""
+    which missed most terminal states of hopper's model rollouts
+    (``benchmarks/diagnostics/learned_termination_faces.md``)."""
     # ------------------------------------------------------------------ policy phase (model-based SAC)
     horizon: int = 5
     """Model rollout length h."""

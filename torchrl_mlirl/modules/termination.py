@@ -10,7 +10,7 @@ Its *faces* add a rule learned from the same flags: on each coordinate side that
 beyond the range of all the non-terminal rows), states beyond that range terminate. A MuJoCo termination is a
 state leaving a box (a height, an angle), and the model's rollouts go where the classifier has no data: on the
 states of hopper ML-IRL runs in their world model, the classifier alone caught 19% of the terminal states, the
-faces all of them (``benchmarks/diagnostics/learned_termination.md``).
+faces all of them (``benchmarks/diagnostics/learned_termination_faces.md``).
 Called on ``next_obs [*B, d]`` it returns ``terminated [*B, 1]`` (bool), the contract of
 ``torchrl_mlirl.envs.termination``, so it goes wherever a termination function does (``EnsembleModelEnv``,
 ``MLIRLTrainer(..., termination_fn=...)``). :func:`resolve_termination` turns ``MLIRLConfig.termination`` into
@@ -284,6 +284,8 @@ class TerminationPredictor(nn.Module):
         Raises ``ValueError`` if the data hold fewer than 2 terminal or 2 non-terminal (finite) rows.
         """
         cfg = config or TerminationFitConfig()
+        if cfg.face_min_terminals < 1:
+            raise ValueError(f"face_min_terminals must be >= 1, got {cfg.face_min_terminals}")
         t_start = time.perf_counter()
         x, y = self._dataset(transitions)
         n_pos, n_neg = int(y.sum()), int((~y).sum())
@@ -347,6 +349,8 @@ class TerminationPredictor(nn.Module):
             if progress is not None:
                 progress(history[-1])
         self.load_state_dict({**self.state_dict(), **best_state})
+        self.face_low.fill_(-torch.inf)
+        self.face_high.fill_(torch.inf)
         faces = self._fit_faces(xt, yt.squeeze(-1).bool(), cfg.face_min_terminals) if cfg.faces else []
         with torch.no_grad():
             logits = self._logits(xh).squeeze(-1)
