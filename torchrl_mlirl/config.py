@@ -232,6 +232,8 @@ def upgrade_config(saved: dict | None) -> dict | None:
     'oracle'
     >>> upgrade_config({"task": "hopper", "termination": "learned"})["termination_faces"]
     False
+    >>> "termination_faces" in upgrade_config({"task": "InvertedDoublePendulum-v5", "lr": 1e-3})  # e.g. BC's
+    False
     """
     if saved is None:
         return None
@@ -241,7 +243,7 @@ def upgrade_config(saved: dict | None) -> dict | None:
     if "reward_source" in saved:
         method = _LEGACY_METHODS[saved["reward_source"]]
         out["method"] = saved.get("reward_objective", "mlirl") if method == "mlirl" else method
-    if "termination_faces" not in saved and "task" in saved:
+    if "termination_faces" not in saved and "termination" in saved and "task" in saved:  # model-based configs
         from .modules.termination import termination_name  # lazy: modules import this module's neighbours
 
         try:
