@@ -605,3 +605,37 @@ def test_train_mlirl_fit_only_fits_and_stops(hopper_random, tmp_path, capsys):
     assert train_mlirl.main(args) == 0 and "reusing" in capsys.readouterr().out
     with pytest.raises(SystemExit, match="uses no world model"):
         train_mlirl.main([*args[:-len(TINY) - 1], "--method", "bc"])
+
+
+def test_learned_termination_diagnostic_scores_model_states(hopper_random, tmp_path, monkeypatch):
+    sys.path.insert(0, str(ROOT / "benchmarks" / "diagnostics"))
+    import learned_termination
+
+    from torchrl_mlirl.checkpoint import atomic_save
+    from torchrl_mlirl.data.build import write_dataset
+    from torchrl_mlirl.modules import FitConfig, GaussianEnsemble, make_sac_actor
+
+    monkeypatch.setenv("TORCHRL_MLIRL_DATA", str(tmp_path / "cache"))
+    data = hopper_random.clone()
+    data["episode"] = torch.cumsum(data["next", "done"].reshape(-1).long(), 0) - data["next", "done"].reshape(-1).long()
+    write_dataset(data, tmp_path / "cache" / "hopper" / "medium-expert", {"task": "hopper"})
+    actor = make_sac_actor(11, 3, (16,))
+    run = tmp_path / "run"
+    atomic_save({"loss": {f"actor_network_params.{k}": v for k, v in actor.state_dict().items()},
+                 "config": {"task": "hopper", "num_cells": [16]}}, run / "checkpoint.pt")
+    wm = GaussianEnsemble(11, 3, num_members=3, num_elites=2, hidden=(32, 32))
+    wm.fit(hopper_random, FitConfig(max_epochs=2, batch_size=256, progress=False))
+    wm.save(tmp_path / "wm.pt")
+    out = tmp_path / "term"
+    with pytest.raises(SystemExit):  # model runs need their world model
+        learned_termination.main(["--tasks", "hopper", "--model-runs", str(run), "--out", str(out)])
+    assert learned_termination.main(["--tasks", "hopper", "--model-runs", str(run), "--world-model",
+                                     str(tmp_path / "wm.pt"), "--rollouts", "64", "--steps", "20",
+                                     "--out", str(out)]) == 0
+    res = json.loads(out.with_suffix(".json").read_text())["results"][0]
+    ms = res["model_states"]
+    assert ms["states"] > 64 and [r["mode"] for r in ms["rollouts"]] == ["deterministic", "random"]
+    assert all(0 <= r["ended_by_hand_written"] <= 64 and 0 <= r["ended"] <= 64 for r in ms["rollouts"])
+    (v,) = res["variants"]
+    assert v["faces"] and v["fit_report"]["faces"] and set(v["model_states"]) == {"precision", "recall", "f1"}
+    assert "model states" in out.with_suffix(".md").read_text()
