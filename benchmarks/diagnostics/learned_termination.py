@@ -56,10 +56,10 @@ def variant_name(units: int, pos_weight: float | None, faces: bool) -> str:
 
 @torch.no_grad()
 def model_states(runs: list[str], world_model: str, termination: str | None, starts: torch.Tensor, steps: int,
-                 seed: int) -> tuple[torch.Tensor, list[dict]]:
-    """The next states ``[M, d]`` of each run's final policy in the world model (see the module docstring), and
-    per run and exploration mode the rollouts the hand-written function ends and those the rollout termination
-    ends."""
+                 seed: int) -> tuple[torch.Tensor, torch.Tensor, list[dict]]:
+    """The next states ``[M, d]`` of each run's final policy in the world model (see the module docstring), the
+    hand-written function's verdict on them ``[M]``, and per run and exploration mode the rollouts the
+    hand-written function ends and those the rollout termination ends."""
     from tensordict import TensorDict
     from torchrl.envs.utils import ExplorationType, set_exploration_type
 
@@ -69,27 +69,29 @@ def model_states(runs: list[str], world_model: str, termination: str | None, sta
     from torchrl_mlirl.modules import GaussianEnsemble, TerminationPredictor
 
     wm = GaussianEnsemble.load(world_model)
-    states, counts = [], []
+    predictor = TerminationPredictor.load(termination) if termination else None
+    n = len(starts)
+    states, flags, counts = [], [], []
     for i, run in enumerate(runs):
         actor, cfg = load_actor(run)
         hand = get_termination_fn(cfg["task"])
-        ends = TerminationPredictor.load(termination) if termination else hand
+        ends = predictor or hand
         for mode in (ExplorationType.DETERMINISTIC, ExplorationType.RANDOM):
-            n = len(starts)
             env = EnsembleModelEnv(wm, starts, [n], termination=ends, uncertainty_kinds=(), seed=seed + i)
             td = env.reset(TensorDict(observation=starts, batch_size=[n]), set_state=True)
             live, hand_ended = torch.ones(n, dtype=torch.bool), torch.zeros(n, dtype=torch.bool)
             with set_exploration_type(mode):
                 for _ in range(steps):
                     td = env.step(actor(td))
-                    nxt = td["next", "observation"]
+                    nxt, terminal = td["next", "observation"], hand(td["next", "observation"]).squeeze(-1)
                     states.append(nxt[live])
-                    hand_ended |= live & hand(nxt).squeeze(-1)
+                    flags.append(terminal[live])
+                    hand_ended |= live & terminal
                     live &= ~td["next", "done"].reshape(n)
                     td = td["next"].select("observation")
             counts.append({"run": run, "mode": str(mode).split(".")[-1].lower(),
                            "ended_by_hand_written": int(hand_ended.sum()), "ended": int((~live).sum())})
-    return torch.cat(states), counts
+    return torch.cat(states), torch.cat(flags), counts
 
 
 def run_task(task: str, a) -> dict:
@@ -115,9 +117,8 @@ def run_task(task: str, a) -> dict:
     if a.model_runs and spec.termination != LEARNED:
         g = torch.Generator().manual_seed(a.seed + 2)
         starts = td["observation"][torch.randperm(td.shape[0], generator=g)[: a.rollouts]]
-        model_obs, rollouts = model_states(a.model_runs, a.world_model, a.rollout_termination, starts, a.steps,
-                                           a.seed)
-        model_flags = get_termination_fn(spec.termination)(model_obs).squeeze(-1)
+        model_obs, model_flags, rollouts = model_states(a.model_runs, a.world_model, a.rollout_termination,
+                                                        starts, a.steps, a.seed)
         model = {"states": len(model_obs), "terminal": int(model_flags.sum()), "rollouts": rollouts}
     out = {"task": spec.name, "dataset": str(path), "transitions": td.shape[0],
            "positives": int(td["next", "terminated"].sum()), "train_size": len(train_rows),
