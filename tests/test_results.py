@@ -50,6 +50,13 @@ def test_world_model_fits_are_reported():
     lines = {m: next(x for x in md.splitlines() if x.startswith(f"| hopper | medium-expert | {m} |")) for m in rows}
     assert lines["mlirl"].endswith("| 1, shared (model_seed 0) |")
     assert lines["oracle"].endswith("| 2, one per seed |") and lines["bc"].endswith("| – |")
+    # seeds that share model_seed 0 but trained in different world models (a dataset rebuilt in between)
+    rebuilt = [{**r, "world_model": {"fingerprint": fp}} for r, fp in zip(shared, ("aaa", "bbb", "aaa"))]
+    (row,) = aggregate(rebuilt)
+    assert row["model_fingerprints"] == ["aaa", "bbb"]
+    assert results_markdown([row], "cmd").count("| 1, shared (model_seed 0); but 2 different fits recorded (aaa, bbb) |") == 1
+    (row,) = aggregate(rebuilt[::2])  # one fingerprint for one fit seed: nothing to flag
+    assert "different fits" not in results_markdown([row], "cmd")
 
 
 def test_script_writes_table_and_charts(tmp_path):
