@@ -54,7 +54,8 @@ def test_world_model_fits_are_reported():
     rebuilt = [{**r, "world_model": {"fingerprint": fp}} for r, fp in zip(shared, ("aaa", "bbb", "aaa"))]
     (row,) = aggregate(rebuilt)
     assert row["model_fingerprints"] == ["aaa", "bbb"]
-    assert results_markdown([row], "cmd").count("| 1, shared (model_seed 0); but 2 different fits recorded (aaa, bbb) |") == 1
+    flagged = "| 1, shared (model_seed 0); but 2 different fits recorded (aaa, bbb) |"
+    assert results_markdown([row], "cmd").count(flagged) == 1
     (row,) = aggregate(rebuilt[::2])  # one fingerprint for one fit seed: nothing to flag
     assert "different fits" not in results_markdown([row], "cmd")
 

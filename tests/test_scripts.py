@@ -616,9 +616,7 @@ def test_learned_termination_diagnostic_scores_model_states(hopper_random, tmp_p
     from torchrl_mlirl.modules import FitConfig, GaussianEnsemble, make_sac_actor
 
     monkeypatch.setenv("TORCHRL_MLIRL_DATA", str(tmp_path / "cache"))
-    data = hopper_random.clone()
-    data["episode"] = torch.cumsum(data["next", "done"].reshape(-1).long(), 0) - data["next", "done"].reshape(-1).long()
-    write_dataset(data, tmp_path / "cache" / "hopper" / "medium-expert", {"task": "hopper"})
+    write_dataset(hopper_random, tmp_path / "cache" / "hopper" / "medium-expert", {"task": "hopper"})
     actor = make_sac_actor(11, 3, (16,))
     run = tmp_path / "run"
     atomic_save({"loss": {f"actor_network_params.{k}": v for k, v in actor.state_dict().items()},

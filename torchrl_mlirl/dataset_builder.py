@@ -196,9 +196,9 @@ def build_task(
         elif (("medium-replay" in need and not dataset_exists(root / "medium-replay"))
               or ("medium" in need and not dataset_exists(root / "medium")
                   and not (sac_dir / "medium_policy.pt").exists())):
-            # SAC only for a missing replay buffer, or for a medium policy that is nowhere yet. medium-replay alone,
-            # next to a medium dataset rolled out from a recorded policy: the SAC run is redone for its replay buffer,
-            # and the recorded policy (which made medium) stays as it is
+            # SAC only for a missing replay buffer, or for a medium policy that is nowhere yet. medium-replay
+            # alone, next to a medium dataset rolled out from a recorded policy: the SAC run is redone for its
+            # replay buffer, and the recorded policy (which made medium) stays as it is
             t0 = time.perf_counter()
             kept = (torch.load(sac_dir / "medium_policy.pt", weights_only=True)
                     if dataset_exists(root / "medium") and (sac_dir / "medium_policy.pt").exists() else None)

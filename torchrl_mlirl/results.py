@@ -149,9 +149,10 @@ def aggregate(summaries: list[dict]) -> list[dict]:
                                      if r.get("config", {}).get("reward_path")})
         # the world-model fits the group's seeds trained in (seed of each fit: model_seed, else the run's seed)
         row["model_fits"] = sorted({s for s in map(_fit_seed, runs) if s is not None})
-        # the fits' recorded fingerprints (runs since the trainer records one): more than one per fit seed means
-        # that seeds meant to share a fit trained in different ones (e.g. a dataset rebuilt under another MuJoCo)
-        row["model_fingerprints"] = sorted({(r.get("world_model") or {}).get("fingerprint") for r in runs} - {None})
+        # the fits' recorded fingerprints (runs since the trainer records one): more than one per fit seed
+        # means that seeds meant to share a fit trained in different ones (e.g. a dataset rebuilt in between)
+        prints = {(r.get("world_model") or {}).get("fingerprint") for r in runs}
+        row["model_fingerprints"] = sorted(prints - {None})
         rows.append(row)
     return rows
 
@@ -166,8 +167,8 @@ def _fit_seed(summary: dict) -> int | None:
 
 
 def _fits_cell(r: dict) -> str:
-    """``model_fits`` as a table cell: one fit shared by several seeds, one per seed, or '–' (no world model), and
-    the recorded fingerprints where they outnumber the fit seeds (seeds meant to share a fit that did not)."""
+    """``model_fits`` as a table cell: one fit shared by several seeds, one per seed, or '–' (no world model),
+    and the recorded fingerprints where they outnumber the fit seeds (seeds meant to share a fit that did not)."""
     fits = r["model_fits"]
     if not fits:
         return "–"
@@ -175,8 +176,8 @@ def _fits_cell(r: dict) -> str:
         cell = f"1, shared (model_seed {fits[0]})" if r["num_seeds"] > 1 else f"1 (seed {fits[0]})"
     else:
         cell = f"{len(fits)}, one per seed" if len(fits) == r["num_seeds"] else f"{len(fits)} (seeds {fits})"
-    prints = r.get("model_fingerprints", [])
-    if len(prints) > len(fits):  # the same fit seeds, different world models: say so, the seeds do not compare
+    prints = r["model_fingerprints"]
+    if len(prints) > len(fits):  # the same fit seeds, different world models: the seeds do not compare
         cell += f"; but {len(prints)} different fits recorded ({', '.join(prints)})"
     return cell
 

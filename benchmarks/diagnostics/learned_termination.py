@@ -57,8 +57,8 @@ def variant_name(units: int, pos_weight: float | None, faces: bool) -> str:
 @torch.no_grad()
 def model_states(runs: list[str], world_model: str, termination: str | None, starts: torch.Tensor, steps: int,
                  seed: int) -> tuple[torch.Tensor, torch.Tensor, list[dict]]:
-    """The next states ``[M, d]`` of each run's final policy in the world model (see the module docstring), the
-    hand-written function's verdict on them ``[M]``, and per run and exploration mode the rollouts the
+    """The next states ``[M, d]`` of each run's final policy in the world model (see the module docstring),
+    the hand-written function's verdict on them ``[M]``, and per run and exploration mode the rollouts the
     hand-written function ends and those the rollout termination ends."""
     from tensordict import TensorDict
     from torchrl.envs.utils import ExplorationType, set_exploration_type
@@ -83,7 +83,8 @@ def model_states(runs: list[str], world_model: str, termination: str | None, sta
             with set_exploration_type(mode):
                 for _ in range(steps):
                     td = env.step(actor(td))
-                    nxt, terminal = td["next", "observation"], hand(td["next", "observation"]).squeeze(-1)
+                    nxt = td["next", "observation"]
+                    terminal = hand(nxt).squeeze(-1)
                     states.append(nxt[live])
                     flags.append(terminal[live])
                     hand_ended |= live & terminal
