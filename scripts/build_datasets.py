@@ -17,6 +17,7 @@ A build that trains SAC leaves its medium actor beside the manifest (``benchmark
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
@@ -24,7 +25,8 @@ import torch
 
 from torchrl_mlirl.checkpoint import atomic_write_text
 from torchrl_mlirl.data import default_cache_dir
-from torchrl_mlirl.dataset_builder import DATASET_TYPES, BuildConfig, build_task, datasets_table
+from torchrl_mlirl.dataset_builder import (DATASET_TYPES, BuildConfig, build_task, datasets_table,
+                                          manifest_differences)
 from torchrl_mlirl.trainers.sac import OnlineSACConfig
 
 
@@ -35,6 +37,9 @@ def main(argv=None) -> int:
     p.add_argument("--table-only", action="store_true", help="only regenerate <manifest-dir>/DATASETS.md")
     p.add_argument("--cache-dir", default=None, help=f"dataset root (default {default_cache_dir()})")
     p.add_argument("--manifest-dir", default="benchmarks/datasets", help="where to copy manifests ('' to skip)")
+    p.add_argument("--reference-dir", default="benchmarks/datasets",
+                   help="compare each build with the <task>.json found here before the build (the committed "
+                        "manifests) and print how it differs ('' to skip)")
     p.add_argument("--stages", nargs="+", default=list(DATASET_TYPES), choices=DATASET_TYPES)
     p.add_argument("--expert-size", type=int, default=200_000)
     p.add_argument("--medium-size", type=int, default=200_000)
@@ -68,9 +73,16 @@ def main(argv=None) -> int:
                       target_fraction=a.target_fraction, sac_total_frames=a.sac_frames, sac=sac, seed=a.seed,
                       stages=tuple(a.stages), medium_policy=a.medium_policy)
     for task in a.tasks:
+        ref_file = Path(a.reference_dir) / f"{task}.json" if a.reference_dir else None
+        reference = json.loads(ref_file.read_text()) if ref_file is not None and ref_file.is_file() else None
         m = build_task(task, a.experts, a.cache_dir, cfg, manifest_dir=a.manifest_dir or None)
         sizes = {k: v["size"] for k, v in m["datasets"].items()}
         print(f"{task}: {sizes}; medium policy: {m.get('medium_policy', {}).get('return_stochastic')}", flush=True)
+        if reference is not None:
+            diffs = manifest_differences(m, reference)
+            print(f"{task}: " + (f"differs from {ref_file}: " + "; ".join(diffs) + " (runs on these data train a "
+                                 "new world model; their results do not share earlier runs' fit)" if diffs
+                                 else f"matches {ref_file}"), flush=True)
         if a.manifest_dir:
             atomic_write_text(datasets_table(a.manifest_dir), Path(a.manifest_dir) / "DATASETS.md")
     return 0

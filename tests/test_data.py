@@ -9,7 +9,7 @@ from tensordict import TensorDict
 from torchrl_mlirl.data.build import DATASET_SEED_BASE
 from torchrl_mlirl.data.datasets import load_d4rl_hdf5, load_transitions, validate_transitions
 from torchrl_mlirl.data.demos import DEMO_SEED_LIMIT, ExpertDemos
-from torchrl_mlirl.dataset_builder import BuildConfig, build_task
+from torchrl_mlirl.dataset_builder import BuildConfig, build_task, manifest_differences
 from torchrl_mlirl.trainers.sac import OnlineSACConfig
 
 
@@ -93,6 +93,22 @@ def test_builder_rebuilds_medium_from_the_saved_policy_without_sac(experts_dir, 
             stages=("medium",), medium_policy=str(man / "hopper_medium_policy.pt")))
     with pytest.raises(FileNotFoundError, match="no medium policy for 'walker2d'"):
         build_task("walker2d", experts_dir, tmp_path / "w", tiny_build_config(medium_policy=str(man)))
+
+
+def test_manifest_differences_names_what_a_rebuild_changed():
+    ref = {"versions": {"mujoco": "4.0.1", "torch": "2.13.0"},
+           "datasets": {"expert": {"size": 100, "num_episodes": 4, "return_mean": 1000.0},
+                        "medium": {"size": 100, "num_episodes": 9, "return_mean": 300.0}}}
+    same = json.loads(json.dumps(ref))
+    same["datasets"]["expert"]["return_mean"] = 1009.0  # within 1%
+    same["datasets"]["random"] = {"size": 5, "num_episodes": 1, "return_mean": 1.0}  # not in the reference: skipped
+    assert manifest_differences(same, ref) == []
+    other = json.loads(json.dumps(ref))
+    other["versions"]["mujoco"] = "4.2.0"
+    other["datasets"]["expert"]["return_mean"] = 1020.0
+    other["datasets"]["medium"]["num_episodes"] = 10
+    assert manifest_differences(other, ref) == ["mujoco 4.2.0 (reference 4.0.1)", "expert: return_mean 1020.0 "
+                                                "(reference 1000.0)", "medium: num_episodes 10 (reference 9)"]
 
 
 def test_builder_sac_resumes_until_target(experts_dir, tmp_path):

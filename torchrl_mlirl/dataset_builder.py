@@ -295,6 +295,43 @@ def datasets_table(manifest_dir: str | os.PathLike) -> str:
     return "\n".join(rows + [""] + notes) + "\n"
 
 
+def manifest_differences(built: dict, reference: dict, rtol: float = 0.01) -> list[str]:
+    """How a build's manifest differs from a reference one (e.g. the committed ``benchmarks/datasets/<task>.json``):
+    package versions, and per dataset both hold its transitions, episodes and mean return (beyond ``rtol``).
+
+    The same recipe, seeds and policy files reproduce the data bit for bit only under the same MuJoCo build: walker2d
+    rebuilt under MuJoCo 4.2.0 from the files a 4.0.1 build committed has 214 expert episodes of mean return 4146.0
+    against 220 and 4005.8. Data that differ train a new world model, so runs on them do not share the earlier
+    runs' fit. Empty when nothing differs.
+
+    Example:
+        >>> a = {"versions": {"mujoco": "4.0.1"},
+        ...      "datasets": {"expert": {"size": 10, "num_episodes": 2, "return_mean": 5.0}}}
+        >>> b = {"versions": {"mujoco": "4.2.0"},
+        ...      "datasets": {"expert": {"size": 10, "num_episodes": 3, "return_mean": 5.0}}}
+        >>> manifest_differences(b, a)
+        ['mujoco 4.2.0 (reference 4.0.1)', 'expert: num_episodes 3 (reference 2)']
+    """
+    out = []
+    ref_versions = reference.get("versions", {})
+    for pkg, version in built.get("versions", {}).items():
+        if pkg in ref_versions and ref_versions[pkg] != version:
+            out.append(f"{pkg} {version} (reference {ref_versions[pkg]})")
+    ref_data = reference.get("datasets", {})
+    for name in DATASET_TYPES:
+        got, ref = built.get("datasets", {}).get(name), ref_data.get(name)
+        if got is None or ref is None:
+            continue
+        for key in ("size", "num_episodes", "return_mean"):
+            a, b = got.get(key), ref.get(key)
+            if a is None or b is None:
+                continue
+            if (abs(a - b) > rtol * abs(b)) if key == "return_mean" else a != b:
+                out.append(f"{name}: {key} {a:.1f} (reference {b:.1f})" if key == "return_mean"
+                           else f"{name}: {key} {a} (reference {b})")
+    return out
+
+
 def medium_policy_file(path: str | os.PathLike, task: str) -> Path:
     """``path`` itself, or ``path/<task>_medium_policy.pt`` if ``path`` is a folder; raises if it does not exist."""
     path = Path(path)
