@@ -25,8 +25,13 @@ import torch
 
 from torchrl_mlirl.checkpoint import atomic_write_text
 from torchrl_mlirl.data import default_cache_dir
-from torchrl_mlirl.dataset_builder import (DATASET_TYPES, BuildConfig, build_task, datasets_table,
-                                          manifest_differences)
+from torchrl_mlirl.dataset_builder import (
+    DATASET_TYPES,
+    BuildConfig,
+    build_task,
+    datasets_table,
+    manifest_differences,
+)
 from torchrl_mlirl.trainers.sac import OnlineSACConfig
 
 
