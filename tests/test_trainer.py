@@ -330,6 +330,33 @@ def test_reward_std_fixes_the_spread_the_policy_sees(parts, tmp_path):
         make(parts, tmp_path / "bad", reward_std=0.0)
 
 
+def test_actor_lr_sets_the_actors_rate_apart(parts, tmp_path):
+    """``actor_lr``: the actor's parameters step at ``actor_lr`` and the critics and α at ``lr`` (an Adam step moves
+    each parameter by about its group's rate); ``lr_schedule`` scales both rates by one factor, on the same curve
+    after a resume."""
+    from torchrl_mlirl.optim import lr_factor
+
+    over = {"actor_lr": 1e-5, "lr": 1e-3, "lr_schedule": "cosine", "num_iters": 4}
+    tr = make(parts, tmp_path / "alr", **over)
+    tr.run_iteration()
+    actor_ids = {id(p) for p in tr.actor.parameters()}
+    before = [(id(p), p.detach().clone()) for p in tr.sac_loss.parameters()]
+    tr.sac_update(tr.sample_batch())
+    step = {True: 0.0, False: 0.0}
+    for (pid, old), p in zip(before, tr.sac_loss.parameters()):
+        step[pid in actor_ids] = max(step[pid in actor_ids], float((p.detach() - old).abs().max()))
+    assert step[True] < 4e-5 and step[False] > 3e-4, step
+    tr.save_checkpoint(tr.ckpt_path)
+    tr.close()
+    resumed = make(parts, tmp_path / "alr", **over)
+    resumed.run_iteration()  # iteration 1 of the half cosine
+    resumed.close()
+    factor = lr_factor("cosine", 1, 4)
+    actor_group, rest = resumed.sac_optim.param_groups
+    assert {id(p) for p in actor_group["params"]} == {id(p) for p in resumed.actor.parameters()}
+    assert actor_group["lr"] == pytest.approx(1e-5 * factor) and rest["lr"] == pytest.approx(1e-3 * factor)
+
+
 def test_cosine_lr_schedule_follows_the_budget(parts, tmp_path):
     """``lr_schedule="cosine"``: each iteration's SAC learning rate is ``lr · lr_factor`` of the configured budget
     (logged as ``sac_lr``), on the same curve after a resume; the budget of such a run cannot be changed on resume;

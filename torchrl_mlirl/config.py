@@ -88,7 +88,11 @@ class MLIRLConfig:
     """Share of real dataset transitions in each SAC minibatch (relabelled with r_θ; the true reward is never
     used)."""
     lr: float = 3e-4
-    """Adam learning rate of actor, critics and temperature (at the start of the run; see ``lr_schedule``)."""
+    """Adam learning rate of the critics and the temperature, and of the actor unless ``actor_lr`` is set (at the
+    start of the run; see ``lr_schedule``)."""
+    actor_lr: float | None = None
+    """Adam learning rate of the actor alone (the MOPO-family libraries' walker2d setting: actor 1e-4, critics
+    3e-4); ``None``: ``lr``. ``lr_schedule`` scales it by the same factor."""
     lr_schedule: str = "constant"
     """How that learning rate moves over the run's budget of ``num_iters`` iterations: ``"constant"``, or
     ``"cosine"``, a half cosine from ``lr`` down to ``lr · lr_final_fraction`` at the end of the budget, set at the

@@ -178,7 +178,17 @@ class MLIRLTrainer:
         # the policy that is evaluated and gives the reward phase's agent side: the actor, or its moving average
         self.policy = self.actor if cfg.actor_ema is None else copy.deepcopy(self.actor).requires_grad_(False)
         self._ema_pairs = (list(self.policy.parameters()), list(self.actor.parameters()))
-        self.sac_optim = adam(self.sac_loss.parameters(), lr=cfg.lr)
+        self.sac_optim = adam(self._sac_param_groups(), lr=cfg.lr)
+
+    def _sac_param_groups(self) -> list[dict]:
+        """``SACLoss``'s parameters as Adam groups, each with its ``base_lr`` (the rate that ``lr_schedule``
+        scales): one group at ``lr``, or with ``actor_lr`` set, the actor's parameters apart at ``actor_lr``."""
+        cfg, named = self.cfg, list(self.sac_loss.named_parameters())
+        if cfg.actor_lr is None:
+            return [{"params": [p for _, p in named], "base_lr": cfg.lr}]
+        actor = [p for n, p in named if n.startswith("actor_network_params.")]
+        rest = [p for n, p in named if not n.startswith("actor_network_params.")]
+        return [{"params": actor, "lr": cfg.actor_lr, "base_lr": cfg.actor_lr}, {"params": rest, "base_lr": cfg.lr}]
 
     def _build_reward(self, transitions: TensorDict, demos: ExpertDemos) -> None:
         """r_θ (frozen from ``reward_path`` for reward transfer), its loss (ML-IRL's or CLARE's) and optimiser."""
@@ -461,9 +471,10 @@ class MLIRLTrainer:
         cfg, st = self.cfg, self.state
         t0 = time.perf_counter()
         # the SAC learning rate of this iteration, from the budget in the config (not a train(num_iters) override)
-        lr = cfg.lr * lr_factor(cfg.lr_schedule, st["iteration"], cfg.num_iters, cfg.lr_final_fraction)
+        factor = lr_factor(cfg.lr_schedule, st["iteration"], cfg.num_iters, cfg.lr_final_fraction)
         for group in self.sac_optim.param_groups:
-            group["lr"] = lr
+            group["lr"] = group["base_lr"] * factor
+        lr = cfg.lr * factor
         data = self.collect()
         # model_reward: the mean per-step reward SAC sees on these rollouts (r_θ − λ·U; the oracle's: r − λ·U). In a
         # task that terminates, a policy whose reward is below 0 gains by ending its episode: near 0, it swings.
@@ -589,7 +600,10 @@ class MLIRLTrainer:
         if self.policy is not self.actor:
             self.policy.load_state_dict(ck["actor_ema"])
         self._selected_policy = ck.get("selected_policy")
+        base_lrs = [g["base_lr"] for g in self.sac_optim.param_groups]
         self.sac_optim.load_state_dict(ck["sac_optim"])
+        for group, base_lr in zip(self.sac_optim.param_groups, base_lrs):  # a checkpoint from before ``actor_lr``
+            group.setdefault("base_lr", base_lr)
         self.reward.load_state_dict(ck["reward"])
         self.rescale_reward()  # c is a function of θ and the fixed pairs: recomputed, not stored
         self.reward_optim.load_state_dict(ck["reward_optim"])
