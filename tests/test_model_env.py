@@ -74,6 +74,43 @@ def test_termination_matches_on_random_model_and_walker():
     assert td["next", "terminated"].any() and not td["next", "terminated"].all()
 
 
+def disagreeing_model(dz_per_member):
+    """``drifting_model`` with each member's own height step; elites are members 0 and 1."""
+    m = drifting_model(members=len(dz_per_member))
+    with torch.no_grad():
+        for i, dz in enumerate(dz_per_member):
+            m.mean_head.bias[i, ..., 0] = dz
+    assert m.elites.tolist() == [0, 1]
+    return m
+
+
+@pytest.mark.parametrize("uncertainty_kinds", [(), ("max_aleatoric",)])
+def test_any_elite_termination_ends_where_any_elite_predicts_the_end(uncertainty_kinds):
+    # elite 0 keeps the height at 1.25, elite 1 drops it to 0.65 (< 0.7: hopper falls), the non-elite member 2
+    # drops it too; one step
+    model = disagreeing_model([0.0, -0.6, -0.6])
+    kw = dict(termination="hopper", seed=0, uncertainty_kinds=uncertainty_kinds)
+    starts = hopper_starts()
+    sampled = EnsembleModelEnv(model, starts, [64], **kw).rollout(1, break_when_any_done=False)
+    z = sampled["next", "observation"][:, 0, 0]
+    stays = (z - 1.25).abs() < 1e-2
+    assert 0 < int(stays.sum()) < 64  # both elites are sampled; the non-elite never
+    assert torch.equal(sampled["next", "terminated"][:, 0, 0], ~stays)  # the sampled state decides
+    pess = EnsembleModelEnv(model, starts, [64], termination_rule="any_elite", **kw)
+    td = pess.rollout(1, break_when_any_done=False)
+    stayed = (td["next", "observation"][:, 0, 0] - 1.25).abs() < 1e-2
+    assert 0 < int(stayed.sum()) < 64  # rows still move to either elite's state...
+    assert td["next", "terminated"].all() and td["next", "done"].all()  # ...and every row ends: elite 1 falls
+    if uncertainty_kinds:  # both envs evaluate every member: the same random stream, the same states
+        assert torch.equal(td["next", "observation"], sampled["next", "observation"])
+    # only the elites count: a falling non-elite alone ends nothing
+    calm = EnsembleModelEnv(disagreeing_model([0.0, 0.0, -0.6]), hopper_starts(), [64],
+                            termination_rule="any_elite", **kw).rollout(3, break_when_any_done=False)
+    assert not calm["next", "terminated"].any()
+    with pytest.raises(ValueError, match="unknown termination_rule 'all'"):
+        EnsembleModelEnv(model, hopper_starts(), [4], termination_rule="all")
+
+
 def test_collector_auto_resets_from_start_states():
     starts = hopper_starts(20)
     env = EnsembleModelEnv(drifting_model(-0.3), starts, [8], termination="hopper", seed=0)

@@ -357,6 +357,18 @@ def test_actor_lr_sets_the_actors_rate_apart(parts, tmp_path):
     assert actor_group["lr"] == pytest.approx(1e-5 * factor) and rest["lr"] == pytest.approx(1e-3 * factor)
 
 
+def test_termination_rule_reaches_every_model_env(parts, tmp_path):
+    """``termination_rule``: SAC's rollouts, the reward step's agent side and the offline estimate all end by it;
+    an unknown rule is refused by name."""
+    tr = make(parts, tmp_path / "any", termination_rule="any_elite", model_eval_rollouts=4)
+    envs = (tr.model_env.base_env, tr.agent_env, tr.estimate_env.base_env)
+    assert [e.termination_rule for e in envs] == ["any_elite"] * 3
+    tr.run_iteration()
+    tr.close()
+    with pytest.raises(ValueError, match="unknown termination_rule 'some'"):
+        make(parts, tmp_path / "bad", termination_rule="some")
+
+
 def test_cosine_lr_schedule_follows_the_budget(parts, tmp_path):
     """``lr_schedule="cosine"``: each iteration's SAC learning rate is ``lr · lr_factor`` of the configured budget
     (logged as ``sac_lr``), on the same curve after a resume; the budget of such a run cannot be changed on resume;

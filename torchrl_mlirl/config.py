@@ -68,6 +68,12 @@ class MLIRLConfig:
     each coordinate side that terminal rows cross (``TerminationFitConfig.faces``). Off: the classifier alone,
     which missed most terminal states of hopper's model rollouts
     (``benchmarks/diagnostics/learned_termination_faces.md``)."""
+    termination_rule: str = "sampled"
+    """Which predicted next states the rollouts' termination reads (``torchrl_mlirl.envs.TERMINATION_RULES``):
+    ``"sampled"``, the state each row moves to (one random elite's sample, the reference's rule); ``"any_elite"``,
+    also every elite's own sample, so a rollout ends where any elite predicts a fall (pessimistic where the elites
+    disagree on it). Every model env of the run uses it: SAC's rollouts, the reward step's agent side and the
+    offline estimate."""
     # ------------------------------------------------------------------ policy phase (model-based SAC)
     horizon: int = 5
     """Model rollout length h."""

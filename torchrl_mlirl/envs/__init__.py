@@ -1,13 +1,14 @@
 """The model-based env, its reward transforms, termination functions and the real env."""
 
 from .learned_reward import LearnedReward
-from .model_env import EnsembleModelEnv
+from .model_env import TERMINATION_RULES, EnsembleModelEnv
 from .penalty import PENALTY_KINDS, UncertaintyPenalty, compute_uncertainty, pair_uncertainty
 from .real_env import make_real_env
 from .termination import get_termination_fn
 
 __all__ = [
            "PENALTY_KINDS",
+           "TERMINATION_RULES",
            "EnsembleModelEnv",
            "LearnedReward",
            "UncertaintyPenalty",

@@ -1,6 +1,7 @@
 """``EnsembleModelEnv``: a batched TorchRL ``ModelBasedEnvBase`` that steps a :class:`GaussianEnsemble`.
 
-Each ``step`` samples ``s'`` from a random elite per row, applies the task's termination function, ends rows whose
+Each ``step`` samples ``s'`` from a random elite per row, applies the task's termination function (to that
+sample; with ``termination_rule="any_elite"`` a row also ends where any elite's own sample meets it), ends rows whose
 prediction is non-finite or exploding (``|s'| > max_abs_state``; their ``s'`` is replaced by ``s`` so no NaN
 reaches SAC), and writes the ensemble uncertainty that penalties need under ``("uncertainty", kind)`` (and, with
 ``member_stats=True``, the per-member ``ensemble_loc``/``ensemble_scale``/``ensemble_sample`` ``[B, E, d]``).
@@ -39,6 +40,11 @@ from ..modules.ensemble import GaussianEnsemble
 from .penalty import PENALTY_KINDS, compute_uncertainty
 from .termination import get_termination_fn
 
+TERMINATION_RULES = ("sampled", "any_elite")
+"""Which predicted next states the termination function reads: ``sampled``, the state the row moves to (one elite's
+sample); ``any_elite``, also every elite's own sample, so that a row ends where any elite predicts the end (a
+pessimistic termination, in the spirit of MOReL's halt where the models disagree)."""
+
 
 class EnsembleModelEnv(ModelBasedEnvBase):
     """Batched model env over a :class:`GaussianEnsemble`.
@@ -54,6 +60,8 @@ class EnsembleModelEnv(ModelBasedEnvBase):
         max_abs_state: rows with any ``|s'_j|`` above this (or non-finite) terminate.
         use_model_reward: take the reward from the ensemble's reward head (needs ``predict_reward=True``).
         seed: seed of the env's own generator (start states and model noise).
+        termination_rule: one of ``TERMINATION_RULES``; ``any_elite`` evaluates every member at each step (as
+            the uncertainty kinds do), so it costs nothing more where those are asked for.
     """
 
     _supports_set_state = True
@@ -70,6 +78,7 @@ class EnsembleModelEnv(ModelBasedEnvBase):
         use_model_reward: bool = False,
         seed: int | None = None,
         device: str | torch.device = "cpu",
+        termination_rule: str = "sampled",
     ):
         super().__init__(world_model, device=device, batch_size=torch.Size(batch_size))
         if len(self.batch_size) != 1:
@@ -79,7 +88,10 @@ class EnsembleModelEnv(ModelBasedEnvBase):
             raise ValueError(f"unknown uncertainty kinds {sorted(unknown)}; known: {PENALTY_KINDS}")
         if use_model_reward and not world_model.predict_reward:
             raise ValueError("use_model_reward=True needs a GaussianEnsemble with predict_reward=True")
+        if termination_rule not in TERMINATION_RULES:
+            raise ValueError(f"unknown termination_rule {termination_rule!r}; known: {TERMINATION_RULES}")
         self.termination_fn = get_termination_fn(termination) if isinstance(termination, str) else termination
+        self.termination_rule = termination_rule
         self.uncertainty_kinds = tuple(uncertainty_kinds)
         self.member_stats = bool(member_stats)
         self.max_abs_state = float(max_abs_state)
@@ -140,12 +152,17 @@ class EnsembleModelEnv(ModelBasedEnvBase):
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         obs, act = tensordict.get("observation"), tensordict.get("action")
-        needs_members = bool(self.uncertainty_kinds) or self.member_stats
+        any_elite = self.termination_rule == "any_elite"
+        needs_members = bool(self.uncertainty_kinds) or self.member_stats or any_elite
         out = self.world_model.sample_step(obs, act, generator=self.rng, all_members=needs_members)
         nxt = out["next_observation"]
         invalid = ~torch.isfinite(nxt).all(-1, keepdim=True) | (nxt.abs() > self.max_abs_state).any(-1, keepdim=True)
         nxt = torch.where(invalid, obs, nxt)
         terminated = self.termination_fn(nxt).reshape(*self.batch_size, 1) | invalid
+        if any_elite:  # [K, B, d] elite samples -> [B, 1]: ends where any elite predicts the end
+            elite_next = out["member_sample"][self.world_model.elites]
+            ends = self.termination_fn(elite_next.flatten(0, 1)).reshape(elite_next.shape[0], *self.batch_size, 1)
+            terminated = terminated | ends.any(0)
         if self.use_model_reward:
             reward = torch.nan_to_num(out["reward"], nan=0.0, posinf=0.0, neginf=0.0)
         else:

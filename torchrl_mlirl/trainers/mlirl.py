@@ -258,13 +258,14 @@ class MLIRLTrainer:
         self.model_env = TransformedEnv(
             EnsembleModelEnv(world_model, transitions["observation"], [cfg.rollout_batch], termination,
                              uncertainty_kinds=(cfg.penalty,), seed=cfg.seed, use_model_reward=self.oracle,
-                             device=self.device),
+                             device=self.device, termination_rule=cfg.termination_rule),
             Compose(*self._reward_transforms(), StepCounter(max_steps=cfg.horizon)),
         )
         starts = demos.initial_states().repeat_interleave(cfg.reward_rollouts_per_demo, 0).to(self.device)
         # the model env of the reward phase's agent side: the policy's rollouts from the demos' initial states
         self.agent_env = EnsembleModelEnv(world_model, starts, [starts.shape[0]], termination,
-                                          uncertainty_kinds=(), seed=cfg.seed + 1, device=self.device)
+                                          uncertainty_kinds=(), seed=cfg.seed + 1, device=self.device,
+                                          termination_rule=cfg.termination_rule)
         self._reward_starts = starts
         self.estimate_env = None  # the offline estimate of each evaluated policy (model_eval_rollouts)
         self._selected_policy = None  # the evaluated policy with the best estimate of the final window (_select)
@@ -274,7 +275,7 @@ class MLIRLTrainer:
             self.estimate_env = TransformedEnv(
                 EnsembleModelEnv(world_model, self._estimate_starts, [cfg.model_eval_rollouts], termination,
                                  uncertainty_kinds=(cfg.penalty,), seed=cfg.seed + 2, use_model_reward=self.oracle,
-                                 device=self.device),
+                                 device=self.device, termination_rule=cfg.termination_rule),
                 Compose(*self._reward_transforms()),
             )
         self.collector = Collector(self.model_env, self.actor, frames_per_batch=cfg.rollout_batch * cfg.horizon,
