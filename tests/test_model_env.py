@@ -89,7 +89,7 @@ def test_any_elite_termination_ends_where_any_elite_predicts_the_end(uncertainty
     # elite 0 keeps the height at 1.25, elite 1 drops it to 0.65 (< 0.7: hopper falls), the non-elite member 2
     # drops it too; one step
     model = disagreeing_model([0.0, -0.6, -0.6])
-    kw = dict(termination="hopper", seed=0, uncertainty_kinds=uncertainty_kinds)
+    kw = {"termination": "hopper", "seed": 0, "uncertainty_kinds": uncertainty_kinds}
     starts = hopper_starts()
     sampled = EnsembleModelEnv(model, starts, [64], **kw).rollout(1, break_when_any_done=False)
     z = sampled["next", "observation"][:, 0, 0]
