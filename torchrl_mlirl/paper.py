@@ -9,6 +9,8 @@ Example:
     >>> from torchrl_mlirl.paper import paper_percent
     >>> paper_percent("hopper", "medium-expert", "mlirl", 5), paper_percent("walker2d", "medium", "bc", 5)
     (95.0, 43.0)
+    >>> paper_percent("hopper", "medium", "mlirl", 5), paper_percent("halfcheetah", "medium-replay", "mlirl", 5)
+    (70.0, 76.0)
     >>> paper_percent("hopper", "medium", "oracle", 5) is None   # not in the paper
     True
 """
@@ -21,9 +23,11 @@ _DATASETS = ("medium", "medium-replay", "medium-expert")
 
 def _table() -> dict[tuple[str, str, str, int], float]:
     out: dict[tuple[str, str, str, int], float] = {}
-    for task, mlirl, mlirl_1, bc, bc_1, vdice in zip(_TASKS, (95, 92, 78), (95, 89, 77), (80, 37, 43),
-                                                     (24, 23, 24), (87, 9, 59)):
-        out[(task, "medium-expert", "mlirl", 5)] = mlirl
+    # ML-IRL, 5 demos, per dataset type (medium, medium-replay, medium-expert)
+    for task, mlirl, mlirl_1, bc, bc_1, vdice in zip(_TASKS, ((70, 87, 95), (63, 76, 92), (74, 74, 78)),
+                                                     (95, 89, 77), (80, 37, 43), (24, 23, 24), (87, 9, 59)):
+        for dataset, v in zip(_DATASETS, mlirl):
+            out[(task, dataset, "mlirl", 5)] = v
         out[(task, "medium-expert", "mlirl", 1)] = mlirl_1
         out[(task, "medium-expert", "bc", 1)] = bc_1
         for dataset in _DATASETS:
