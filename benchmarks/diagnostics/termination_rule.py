@@ -33,11 +33,12 @@ import torch
 def step_terminations(wm, term, obs: torch.Tensor, action: torch.Tensor, generator: torch.Generator):
     """One ensemble step of ``obs [B, d]``, ``action [B, a]``: the sampled next state ``[B, d]`` and whether it,
     and whether any elite's own sample, terminates (``[B]`` bool each)."""
+    from torchrl_mlirl.envs.model_env import rollout_terminations
+
     out = wm.sample_step(obs, action, generator=generator, all_members=True)
     nxt = out["next_observation"]
-    elite = out["member_sample"][wm.elites]  # [K, B, d]
-    sampled = term(nxt).reshape(-1)
-    any_elite = term(elite.flatten(0, 1)).reshape(elite.shape[0], -1).any(0) | sampled
+    sampled, any_elite = (rollout_terminations(term, nxt, out, wm.elites, rule).reshape(-1)
+                          for rule in ("sampled", "any_elite"))
     return nxt, sampled, any_elite
 
 

@@ -46,6 +46,15 @@ sample); ``any_elite``, also every elite's own sample, so that a row ends where 
 pessimistic termination, in the spirit of MOReL's halt where the models disagree)."""
 
 
+def rollout_terminations(termination_fn: Callable[[torch.Tensor], torch.Tensor], next_obs: torch.Tensor,
+                         step: dict[str, torch.Tensor], elites: torch.Tensor, rule: str) -> torch.Tensor:
+    """``terminated [B, 1]`` of one model step by ``rule`` (``TERMINATION_RULES``): ``termination_fn`` on the
+    sampled ``next_obs [B, d]``, or, for ``any_elite``, on every elite's sample ``step["member_sample"][elites]``
+    (``[K, B, d]``; the sampled state is one of them), ended where any elite's does."""
+    states = step["member_sample"][elites] if rule == "any_elite" else next_obs.unsqueeze(0)
+    return termination_fn(states.flatten(0, 1)).reshape(states.shape[0], -1, 1).any(0)
+
+
 class EnsembleModelEnv(ModelBasedEnvBase):
     """Batched model env over a :class:`GaussianEnsemble`.
 
@@ -152,17 +161,13 @@ class EnsembleModelEnv(ModelBasedEnvBase):
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         obs, act = tensordict.get("observation"), tensordict.get("action")
-        any_elite = self.termination_rule == "any_elite"
-        needs_members = bool(self.uncertainty_kinds) or self.member_stats or any_elite
+        needs_members = bool(self.uncertainty_kinds) or self.member_stats or self.termination_rule == "any_elite"
         out = self.world_model.sample_step(obs, act, generator=self.rng, all_members=needs_members)
         nxt = out["next_observation"]
         invalid = ~torch.isfinite(nxt).all(-1, keepdim=True) | (nxt.abs() > self.max_abs_state).any(-1, keepdim=True)
         nxt = torch.where(invalid, obs, nxt)
-        terminated = self.termination_fn(nxt).reshape(*self.batch_size, 1) | invalid
-        if any_elite:  # [K, B, d] elite samples -> [B, 1]: ends where any elite predicts the end
-            elite_next = out["member_sample"][self.world_model.elites]
-            ends = self.termination_fn(elite_next.flatten(0, 1)).reshape(elite_next.shape[0], *self.batch_size, 1)
-            terminated = terminated | ends.any(0)
+        terminated = rollout_terminations(self.termination_fn, nxt, out, self.world_model.elites,
+                                          self.termination_rule) | invalid
         if self.use_model_reward:
             reward = torch.nan_to_num(out["reward"], nan=0.0, posinf=0.0, neginf=0.0)
         else:

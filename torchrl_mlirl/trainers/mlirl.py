@@ -255,17 +255,20 @@ class MLIRLTrainer:
                        else resolve_termination(cfg.termination, self.task))
         if isinstance(termination, torch.nn.Module):  # a TerminationPredictor runs on the rollouts' device
             termination = termination.to(self.device)
+
+        def model_env(starts: torch.Tensor, batch: int, seed: int, **kw) -> EnsembleModelEnv:
+            """What the three model envs share: the world model, termination, device and rule."""
+            return EnsembleModelEnv(world_model, starts, [batch], termination, seed=seed, device=self.device,
+                                    termination_rule=cfg.termination_rule, **kw)
+
         self.model_env = TransformedEnv(
-            EnsembleModelEnv(world_model, transitions["observation"], [cfg.rollout_batch], termination,
-                             uncertainty_kinds=(cfg.penalty,), seed=cfg.seed, use_model_reward=self.oracle,
-                             device=self.device, termination_rule=cfg.termination_rule),
+            model_env(transitions["observation"], cfg.rollout_batch, cfg.seed, uncertainty_kinds=(cfg.penalty,),
+                      use_model_reward=self.oracle),
             Compose(*self._reward_transforms(), StepCounter(max_steps=cfg.horizon)),
         )
         starts = demos.initial_states().repeat_interleave(cfg.reward_rollouts_per_demo, 0).to(self.device)
         # the model env of the reward phase's agent side: the policy's rollouts from the demos' initial states
-        self.agent_env = EnsembleModelEnv(world_model, starts, [starts.shape[0]], termination,
-                                          uncertainty_kinds=(), seed=cfg.seed + 1, device=self.device,
-                                          termination_rule=cfg.termination_rule)
+        self.agent_env = model_env(starts, starts.shape[0], cfg.seed + 1, uncertainty_kinds=())
         self._reward_starts = starts
         self.estimate_env = None  # the offline estimate of each evaluated policy (model_eval_rollouts)
         self._selected_policy = None  # the evaluated policy with the best estimate of the final window (_select)
@@ -273,9 +276,8 @@ class MLIRLTrainer:
             init = demos.initial_states()
             self._estimate_starts = init[torch.arange(cfg.model_eval_rollouts) % init.shape[0]].to(self.device)
             self.estimate_env = TransformedEnv(
-                EnsembleModelEnv(world_model, self._estimate_starts, [cfg.model_eval_rollouts], termination,
-                                 uncertainty_kinds=(cfg.penalty,), seed=cfg.seed + 2, use_model_reward=self.oracle,
-                                 device=self.device, termination_rule=cfg.termination_rule),
+                model_env(self._estimate_starts, cfg.model_eval_rollouts, cfg.seed + 2,
+                          uncertainty_kinds=(cfg.penalty,), use_model_reward=self.oracle),
                 Compose(*self._reward_transforms()),
             )
         self.collector = Collector(self.model_env, self.actor, frames_per_batch=cfg.rollout_batch * cfg.horizon,
