@@ -33,10 +33,12 @@ def test_reference_table_values():
         assert load_config("walker2d", ds).reward_output == "softplus"
     # the table's settings: per task the budget and world-model fit the stability groups measured, one fit shared by
     # the seeds (model_seed 0); BC and the other baselines get the same budget in gradient steps
-    for task, budget, epochs in (("hopper", 50, 40), ("walker2d", 50, 150), ("halfcheetah", 150, 40)):
-        for ds in ("medium", "medium-replay", "medium-expert"):
+    # (hopper medium: a 150-epoch fit, the hopper-medium-oracle fit150 row)
+    for task, budget, epochs in (("hopper", 50, (150, 40, 40)), ("walker2d", 50, (150,) * 3),
+                                 ("halfcheetah", 150, (40,) * 3)):
+        for ds, ep in zip(("medium", "medium-replay", "medium-expert"), epochs):
             c = load_config(task, ds)
-            assert (c.num_iters, c.model_max_epochs, c.model_seed) == (budget, epochs, 0), (task, ds)
+            assert (c.num_iters, c.model_max_epochs, c.model_seed) == (budget, ep, 0), (task, ds)
             assert c.num_iters * c.sac_updates_per_iter <= 300_000  # the cap
             assert run_config("bc", task, ds).num_steps == run_config("valuedice", task, ds).num_steps == budget * 1000
     for ds in ("medium", "medium-replay", "medium-expert"):  # the hopper-mlirl softplus_trajectory row's setting
