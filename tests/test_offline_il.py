@@ -76,7 +76,7 @@ def test_valuedice_on_the_demos_alone(hopper_random, tmp_path):
 
 @pytest.mark.parametrize("method", ["bc", "iqlearn"])
 def test_obs_norm_standardises_by_the_demos_and_the_saved_actor_keeps_it(method, hopper_random, tmp_path):
-    """``obs_norm``: the actor's and critic's networks see ``(s − demo mean) / (demo std + 1e-3)``; the actor takes
+    """``obs_norm`` (BC's default): the actor's and critic's networks see ``(s − demo mean) / (demo std + 1e-3)``; the actor takes
     raw observations, and ``load_actor`` of the checkpoint gives the same actions (the statistics are saved)."""
     from tensordict import TensorDict
     from torchrl.envs.utils import ExplorationType, set_exploration_type
@@ -86,9 +86,11 @@ def test_obs_norm_standardises_by_the_demos_and_the_saved_actor_keeps_it(method,
     from torchrl_mlirl.trainers import BCConfig, BCTrainer
 
     demos = ExpertDemos.from_transitions(hopper_random, num_trajectories=3)
-    if method == "bc":
+    if method == "bc":  # BC's default (measured: benchmarks/results/ against earlier/bc_raw/)
         tr = BCTrainer(BCConfig(task="hopper", num_steps=20, eval_every=20, eval_episodes=1, num_cells=(32, 32),
-                                logger="", obs_norm=True), demos, tmp_path)
+                                logger=""), demos, tmp_path)
+        assert not isinstance(BCTrainer(BCConfig(task="hopper", num_cells=(32, 32), logger="", obs_norm=False), demos,
+                                        tmp_path / "raw").actor.module[0].module, Standardized)
     else:
         tr = OfflineILTrainer(tiny(method, num_steps=20, eval_every=20, obs_norm=True), hopper_random, demos, tmp_path)
     obs = demos.transitions()["observation"]

@@ -37,6 +37,31 @@ def test_aggregate_means_over_seeds():
     assert "| hopper | medium | 5 | – | – | – | `hopper-medium-expert-mlirl-d5-s0` |" in results_markdown([row], "cmd")
 
 
+def test_paper_table_shows_a_demos_only_method_of_another_dataset_marked():
+    """BC reads the demos alone, so the task's BC runs on one dataset fill the other datasets' cells, marked †; a
+    method that reads the dataset (ML-IRL) is never borrowed, nor a run of another budget."""
+    from torchrl_mlirl.results import PAPER_COLUMNS, paper_table
+
+    budget = run_config("bc", "hopper", "medium-expert").num_steps
+    bc = [{**run("hopper", "bc", s, 900, 950), "gradient_steps": budget, "l10_percent_of_demonstrator": 90.0 + s}
+          for s in (0, 1)]
+    ml = [{**run("hopper", "mlirl", 0, 800, 900), "dataset": d, "l10_percent_of_demonstrator": 70.0}
+          for d in ("medium", "medium-expert")]
+    mlirl_only = {**ml[0], "dataset": "medium-replay"}
+    lines = paper_table(aggregate([*bc, *ml, mlirl_only]), 5)
+    row = {line.split(" | ")[1]: line.split(" | ") for line in lines if line.startswith("| hopper")}
+    bc_col = 3 + [m for m, _ in PAPER_COLUMNS].index("bc")  # after task, dataset and the paper's ML-IRL figure
+    assert row["medium-expert"][bc_col] == "90.5 ± 0.5 (2) [80]"  # its own runs
+    assert row["medium"][bc_col] == "90.5 ± 0.5 (2) [80] † medium-expert"  # the same runs, marked
+    assert row["medium-replay"][bc_col].endswith("† medium-expert")
+    assert "†" not in row["medium"][3]  # ML-IRL's column: only its own run
+    assert any(line.startswith("† BC and ValueDICE (demos)") for line in lines)
+    # BC runs of another budget than the cell's are not the same computation: not borrowed
+    short = aggregate([{**b, "gradient_steps": budget // 2} for b in bc] + ml)
+    row = {line.split(" | ")[1]: line.split(" | ") for line in paper_table(short, 5) if line.startswith("| hopper")}
+    assert row["medium"][bc_col] == "–"
+
+
 def test_world_model_fits_are_reported():
     """RESULTS.md says whether a group's seeds shared one world-model fit (``model_seed``) or had one each."""
     def with_cfg(method, seed, **cfg):

@@ -260,13 +260,32 @@ PAPER_COLUMNS = (("mlirl", "ML-IRL"), ("clare", "CLARE"), ("oracle", "oracle (tr
                  ("iqlearn", "IQ-Learn"), ("valuedice_demos", "ValueDICE (demos)"),
                  ("valuedice", "ValueDICE (demos + data)"))
 """The methods of :func:`paper_table`, in its column order."""
+DEMOS_ONLY = frozenset({"bc", "valuedice_demos"})
+"""Methods that read the demos and no dataset: a task's demos are the same whatever the dataset, so their runs on
+one dataset of a task are, bit for bit, their runs on every other (hopper BC, medium against medium-expert, seeds
+0-1: identical curves). :func:`paper_table` fills a cell of theirs that has no runs from the task's dataset with
+the most seeds."""
+
+
+def _same_budget(row: dict | None, dataset: str) -> bool:
+    """Whether a :data:`DEMOS_ONLY` ``aggregate`` row ran the budget its method has on ``dataset`` of its task."""
+    from .config import run_config
+
+    if row is None:
+        return False
+    try:
+        return row["steps"] == [run_config(row["method"], row["task"], dataset).num_steps]
+    except ValueError:  # a task or dataset this checkout cannot configure
+        return False
 
 
 def paper_table(rows: list[dict], num_demos: int) -> list[str]:
     """The paper's layout: one line per (task, dataset) with ``num_demos`` demos; the paper's ML-IRL figure, then
     each method's L10 (mean ± std over seeds, % of the demonstrator; the number of seeds in brackets and the
     paper's figure, where it has one, in square brackets), and ML-IRL's L10 D4RL-normalised, its reward Pearson
-    (final evaluation, held-out expert transitions) and wall-clock per run. '–': no run with an L10 score.
+    (final evaluation, held-out expert transitions) and wall-clock per run. '–': no run with an L10 score. A
+    :data:`DEMOS_ONLY` method's cell without runs shows its runs on another dataset of the task, marked
+    ``† <dataset>`` (a footnote says why).
 
     >>> row = {"task": "hopper", "dataset": "medium-expert", "method": "mlirl", "num_demos": 5, "l10_seeds": [0, 1],
     ...        "l10_percent_mean": 97.0, "l10_percent_std": 2.0, "l10_d4rl_mean": 100.0, "l10_d4rl_std": 3.0,
@@ -278,16 +297,31 @@ def paper_table(rows: list[dict], num_demos: int) -> list[str]:
     lines = ["| task | dataset | paper ML-IRL % | " + " | ".join(name for _, name in PAPER_COLUMNS)
              + " | ML-IRL D4RL-normalised (L10) | ML-IRL reward Pearson | ML-IRL min per run |",
              "|" + "---|" * (len(PAPER_COLUMNS) + 6)]
+    shared = {}  # (task, method) -> the DEMOS_ONLY row of the task's dataset with the most L10 seeds
+    for (task, dataset), by_method in sorted(cells.items()):
+        for method in DEMOS_ONLY & by_method.keys():
+            if len(by_method[method]["l10_seeds"]) > len(shared.get((task, method), {}).get("l10_seeds", ())):
+                shared[task, method] = by_method[method]
+    borrowed = False
     for (task, dataset), by_method in sorted(cells.items()):
         paper = paper_percent(task, dataset, "mlirl", num_demos)
         out = [task, dataset, "–" if paper is None else f"{paper:.0f}"]
-        out += [_l10_cell(by_method.get(method), bold=method == "mlirl",
-                          ref=paper_percent(task, dataset, method, num_demos)) for method, _ in PAPER_COLUMNS]
+        for method, _ in PAPER_COLUMNS:
+            r, ref = by_method.get(method), paper_percent(task, dataset, method, num_demos)
+            if (r is None or not r["l10_seeds"]) and _same_budget(shared.get((task, method)), dataset):
+                r, borrowed = shared[task, method], True
+                out.append(f"{_l10_cell(r, ref=ref)} † {r['dataset']}")
+            else:
+                out.append(_l10_cell(r, bold=method == "mlirl", ref=ref))
         m = by_method.get("mlirl")
         out += ["–", "–", "–"] if m is None else [
             _fmt(m["l10_d4rl_mean"], m["l10_d4rl_std"]), _fmt(m["pearson_mean"], m["pearson_std"], 2),
             "–" if m.get("wall_clock_min") is None else f"{m['wall_clock_min']:.0f}"]
         lines.append("| " + " | ".join(out) + " |")
+    if borrowed:
+        lines += ["", ("† BC and ValueDICE (demos) read the demos and no dataset, and a task's demos are the same "
+                       "for every dataset: a cell without its own runs shows the task's runs on the dataset named "
+                       "(the same computation, not a second measurement).")]
     return lines
 
 

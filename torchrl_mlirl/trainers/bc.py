@@ -41,6 +41,11 @@ class BCConfig(OfflineConfig):
     """Adam learning rate."""
     weight_decay: float = 0.0
     """Adam (coupled L2) weight decay."""
+    obs_norm: bool = True
+    """Standardise observations by the demos' per-dimension mean and std (+ 1e-3) in front of the actor (see
+    ``OfflineConfig.obs_norm``). On by default for BC: on hopper medium-expert (5 demos, 50k steps, 3 seeds) BC
+    scores L10 94.4 ± 15.4% of the demonstrator with it and 30.8 ± 2.6% on raw observations
+    (``benchmarks/results/``, ``benchmarks/results/earlier/bc_raw/``)."""
 
 
 class BCTrainer(OfflinePolicyTrainer):

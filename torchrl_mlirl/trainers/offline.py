@@ -59,7 +59,8 @@ class OfflineConfig:
     obs_norm: bool = False
     """Standardise observations by the demos' per-dimension mean and std (+ 1e-3) in front of the actor and the
     critic (the ValueDICE reference's ``normalize_states``; ``modules.Standardized``): the actor keeps the
-    statistics and takes raw observations. ``False``: raw observations (the committed baseline runs)."""
+    statistics and takes raw observations. ``False``: raw observations (IQ-Learn's and ValueDICE's default, not
+    yet measured with it; ``BCConfig`` turns it on)."""
     eval_every: int = 5_000
     """Gradient steps between real-env evaluations (and checkpoints)."""
     eval_last: int = 10
