@@ -76,8 +76,9 @@ def test_valuedice_on_the_demos_alone(hopper_random, tmp_path):
 
 @pytest.mark.parametrize("method", ["bc", "iqlearn"])
 def test_obs_norm_standardises_by_the_demos_and_the_saved_actor_keeps_it(method, hopper_random, tmp_path):
-    """``obs_norm`` (BC's default): the actor's and critic's networks see ``(s − demo mean) / (demo std + 1e-3)``; the actor takes
-    raw observations, and ``load_actor`` of the checkpoint gives the same actions (the statistics are saved)."""
+    """``obs_norm`` (BC's default): the actor's and critic's networks see ``(s − demo mean) / (demo std + 1e-3)``;
+    the actor takes raw observations, and ``load_actor`` of the checkpoint gives the same actions (the statistics
+    are saved)."""
     from tensordict import TensorDict
     from torchrl.envs.utils import ExplorationType, set_exploration_type
 

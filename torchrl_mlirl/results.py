@@ -297,11 +297,11 @@ def paper_table(rows: list[dict], num_demos: int) -> list[str]:
     lines = ["| task | dataset | paper ML-IRL % | " + " | ".join(name for _, name in PAPER_COLUMNS)
              + " | ML-IRL D4RL-normalised (L10) | ML-IRL reward Pearson | ML-IRL min per run |",
              "|" + "---|" * (len(PAPER_COLUMNS) + 6)]
-    shared = {}  # (task, method) -> the DEMOS_ONLY row of the task's dataset with the most L10 seeds
-    for (task, dataset), by_method in sorted(cells.items()):
+    runs = defaultdict(list)  # (task, method) -> the DEMOS_ONLY rows of the task's datasets
+    for (task, _), by_method in sorted(cells.items()):
         for method in DEMOS_ONLY & by_method.keys():
-            if len(by_method[method]["l10_seeds"]) > len(shared.get((task, method), {}).get("l10_seeds", ())):
-                shared[task, method] = by_method[method]
+            runs[task, method].append(by_method[method])
+    shared = {key: max(rows, key=lambda r: len(r["l10_seeds"])) for key, rows in runs.items()}  # the most seeds
     borrowed = False
     for (task, dataset), by_method in sorted(cells.items()):
         paper = paper_percent(task, dataset, "mlirl", num_demos)
