@@ -106,3 +106,24 @@ def test_objective_and_penalty_equal_the_formulas_by_hand():
         pens.append(((torch.cat([gs, ga], -1).norm(dim=-1) - 1) ** 2).mean())
     torch.testing.assert_close(out["grad_penalty"], (pens[0] + pens[1]) / 2)
     torch.testing.assert_close(out["loss_nu"], j + 3.0 * (pens[0] + pens[1]) / 2)
+
+
+def test_orthogonal_penalty_equals_the_formula_and_enters_only_the_actor_loss():
+    td = TensorDict(expert=side(16, 1.0, 0), policy=side(16, -1.0, 1))
+    plain, reg = make(), make(orthogonal_reg_coef=0.5)
+    torch.manual_seed(3)
+    a = plain(td)
+    torch.manual_seed(3)
+    b = reg(td)
+    weights = [w for w in reg.actor_network_params.values(True, True) if w.ndim == 2]
+    assert len(weights) == 3  # the MLP's three linear layers; biases and log-std split carry none
+    by_hand = sum(((w @ w.T) * (1 - torch.eye(w.shape[0]))).square().sum() for w in weights)
+    torch.testing.assert_close(b["orthogonal_reg"], by_hand)
+    torch.testing.assert_close(b["loss_actor"], a["loss_actor"] + 0.5 * by_hand)
+    torch.testing.assert_close(b["loss_nu"], a["loss_nu"])
+    assert a["orthogonal_reg"] == 0
+    nu = list(reg.nu_network_params.values(True, True))
+    g = torch.autograd.grad(b["loss_actor"], nu, allow_unused=True)
+    assert all(x is None or x.abs().sum() == 0 for x in g)
+    with pytest.raises(ValueError, match="orthogonal_reg_coef"):
+        make(orthogonal_reg_coef=-1.0)

@@ -15,6 +15,11 @@ authors' code does); actions of π are reparameterised samples of the tanh-Gauss
 WGAN-style ``(‖∇ν‖ − 1)²`` on random interpolates of expert and replay ``(s, a)`` and ``(s', a')``; no absorbing
 states; terminated steps bootstrap nothing.
 
+The authors' policy regulariser is optional (``orthogonal_reg_coef``, their 1e-4): the orthogonality penalty of
+Brock et al. (2019, eq. 3), ``Σ_W ‖W Wᵀ ⊙ (1 − I)‖²`` over the actor's weight matrices (biases excluded), added to
+``loss_actor``. For training on the demos alone, Acme's ValueDICE documents ``replay_regularization=0`` and
+``grad_penalty_coef=0``: with α = 0 the replay pairs drop out of J.
+
 Example:
     >>> import torch
     >>> from tensordict import TensorDict
@@ -53,10 +58,12 @@ class ValueDICELoss(LossModule):
         gamma: discount.
         replay_regularization: α, the weight of the offline dataset pairs.
         grad_penalty_coef: coefficient of the gradient penalty on ν.
+        orthogonal_reg_coef: coefficient of the orthogonality penalty on the actor's weight matrices (0: off).
 
     Input: sub-TensorDicts ``expert`` and ``policy`` (offline dataset transitions) with ``observation``,
     ``action``, ``("next", "observation")``, ``("next", "terminated")``. Output: ``loss_nu`` (J + penalty, for ν),
-    ``loss_actor`` (−J, for π), and the detached ``objective`` (J) and ``grad_penalty``.
+    ``loss_actor`` (−J + the orthogonality penalty, for π), and the detached ``objective`` (J), ``grad_penalty`` and
+    ``orthogonal_reg`` (the penalty before its coefficient).
     """
 
     @dataclass
@@ -81,7 +88,7 @@ class ValueDICELoss(LossModule):
 
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
-    out_keys = ["loss_nu", "loss_actor", "objective", "grad_penalty"]
+    out_keys = ["loss_nu", "loss_actor", "objective", "grad_penalty", "orthogonal_reg"]
     actor_network: TensorDictModule
     actor_network_params: TensorDictParams
     target_actor_network_params: TensorDictParams
@@ -90,11 +97,15 @@ class ValueDICELoss(LossModule):
     target_nu_network_params: TensorDictParams
 
     def __init__(self, actor_network: TensorDictModule, nu_network: TensorDictModule, *, gamma: float = 0.99,
-                 replay_regularization: float = 0.1, grad_penalty_coef: float = 10.0):
+                 replay_regularization: float = 0.1, grad_penalty_coef: float = 10.0, orthogonal_reg_coef: float = 0.0):
         if not 0.0 <= replay_regularization < 1.0:
             raise ValueError(f"replay_regularization must be in [0, 1), got {replay_regularization}")
+        if grad_penalty_coef < 0 or orthogonal_reg_coef < 0:
+            raise ValueError(f"grad_penalty_coef and orthogonal_reg_coef must be >= 0, got {grad_penalty_coef} and "
+                             f"{orthogonal_reg_coef}")
         super().__init__()
         self.gamma, self.alpha, self.gp_coef = float(gamma), float(replay_regularization), float(grad_penalty_coef)
+        self.ortho_coef = float(orthogonal_reg_coef)
         self.convert_to_functional(actor_network, "actor_network", create_target_params=False)
         self.convert_to_functional(nu_network, "nu_network", create_target_params=False)
 
@@ -135,6 +146,15 @@ class ValueDICELoss(LossModule):
                                      create_graph=True)
         return ((torch.cat([gs, ga], -1).norm(dim=-1) - 1) ** 2).mean()
 
+    def _orthogonal_reg(self) -> torch.Tensor:
+        """``Σ_W ‖W Wᵀ ⊙ (1 − I)‖²`` over the actor's 2-D parameters (``nn.Linear`` weights ``[out, in]``)."""
+        total = torch.zeros(())
+        for w in self.actor_network_params.values(True, True):
+            if w.ndim == 2:
+                gram = w @ w.T
+                total = total + (gram - torch.diag_embed(gram.diagonal())).square().sum()
+        return total
+
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         k = self.tensor_keys
         needed = [k.observation, k.action, ("next", k.observation), ("next", k.terminated)]
@@ -156,5 +176,7 @@ class ValueDICELoss(LossModule):
                                not_done, n_e)
         gp = (self._grad_penalty(s, a, s2, a_pi[:n].detach(), n_e) if self.gp_coef > 0
               else torch.zeros(()))
-        return TensorDict({"loss_nu": j_nu + self.gp_coef * gp, "loss_actor": -j_pi, "objective": j_nu.detach(),
-                           "grad_penalty": gp.detach()}, batch_size=[])
+        ortho = self._orthogonal_reg() if self.ortho_coef > 0 else torch.zeros(())
+        return TensorDict({"loss_nu": j_nu + self.gp_coef * gp, "loss_actor": -j_pi + self.ortho_coef * ortho,
+                           "objective": j_nu.detach(), "grad_penalty": gp.detach(), "orthogonal_reg": ortho.detach()},
+                          batch_size=[])

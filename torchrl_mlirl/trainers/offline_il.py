@@ -72,6 +72,8 @@ class OfflineILConfig(OfflineConfig):
     """ValueDICE's weight α of the dataset pairs."""
     grad_penalty_coef: float = 10.0
     """ValueDICE's gradient-penalty coefficient."""
+    orthogonal_reg_coef: float = 0.0
+    """ValueDICE's orthogonality penalty on the actor's weight matrices (the authors' 1e-4); 0: off."""
 
     def __post_init__(self):
         if self.method not in METHODS:
@@ -108,7 +110,8 @@ class OfflineILTrainer(OfflinePolicyTrainer):
         else:
             self.loss = ValueDICELoss(self.actor, critic, gamma=cfg.gamma,
                                       replay_regularization=cfg.replay_regularization,
-                                      grad_penalty_coef=cfg.grad_penalty_coef)
+                                      grad_penalty_coef=cfg.grad_penalty_coef,
+                                      orthogonal_reg_coef=cfg.orthogonal_reg_coef)
             self.critic_key, critic_params = "loss_nu", self.loss.nu_network_params
         self.loss.to(self.device)
         self.target_update = None if cfg.target_tau is None else SoftUpdate(self.loss, tau=cfg.target_tau)
