@@ -195,7 +195,7 @@ def test_actor_ema_is_the_evaluated_policy(parts, tmp_path):
     each SAC update; without it, the actor itself."""
     from torchrl_mlirl.evaluation import load_actor
 
-    plain = make(parts, tmp_path / "plain", num_iters=1)
+    plain = make(parts, tmp_path / "plain", actor_ema=None, num_iters=1)
     assert plain.policy is plain.actor
     tr = make(parts, tmp_path / "ema", actor_ema=0.5, num_iters=1)
     start = [p.detach().clone() for p in tr.actor.parameters()]
