@@ -272,7 +272,9 @@ def main(argv=None) -> int:
                 failed.append(name)
     cmd = "python scripts/aggregate_results.py" + ("" if a.results_dir == "benchmarks/results"
                                                    else f" --results {a.results_dir}")
-    rows, _ = write_results(a.results_dir, a.results_md, cmd)
+    # the table of the default results folder also counts the stability rows' current runs, as aggregate_results.py
+    also = ("benchmarks/stability/results",) if a.results_dir == "benchmarks/results" else ()
+    rows, _ = write_results(a.results_dir, a.results_md, cmd, also=also)
     print(f"{len(rows)} cells -> {a.results_md}", flush=True)
     return 1 if failed else 0
 
