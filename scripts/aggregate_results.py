@@ -12,18 +12,18 @@ from __future__ import annotations
 import argparse
 import sys
 
-from torchrl_mlirl.results import write_results
+from torchrl_mlirl.results import DEFAULT_ALSO, write_results
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--results", default="benchmarks/results")
     p.add_argument("--out", default="benchmarks/RESULTS.md")
-    p.add_argument("--also", nargs="*", default=["benchmarks/stability/results"],
+    p.add_argument("--also", nargs="*", default=list(DEFAULT_ALSO),
                    help="folders (searched recursively) whose runs of a cell's current setting count too")
     a = p.parse_args(argv)
     cmd = "python scripts/aggregate_results.py" + ("" if a.results == "benchmarks/results" else f" --results {a.results}")
-    if a.also != ["benchmarks/stability/results"]:
+    if a.also != list(DEFAULT_ALSO):
         cmd += " --also" + "".join(f" {x}" for x in a.also)
     rows, charts = write_results(a.results, a.out, cmd, also=tuple(a.also))
     print(f"{len(rows)} cells -> {a.out}; charts: {[str(c) for c in charts]}")

@@ -48,7 +48,7 @@ from torchrl_mlirl.config import (
     parse_overrides,
     run_config,
 )
-from torchrl_mlirl.results import write_results
+from torchrl_mlirl.results import DEFAULT_ALSO, write_results
 from torchrl_mlirl.run import run_name
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -272,8 +272,7 @@ def main(argv=None) -> int:
                 failed.append(name)
     cmd = "python scripts/aggregate_results.py" + ("" if a.results_dir == "benchmarks/results"
                                                    else f" --results {a.results_dir}")
-    # the table of the default results folder also counts the stability rows' current runs, as aggregate_results.py
-    also = ("benchmarks/stability/results",) if a.results_dir == "benchmarks/results" else ()
+    also = DEFAULT_ALSO if a.results_dir == "benchmarks/results" else ()  # as aggregate_results.py's default
     rows, _ = write_results(a.results_dir, a.results_md, cmd, also=also)
     print(f"{len(rows)} cells -> {a.results_md}", flush=True)
     return 1 if failed else 0

@@ -492,6 +492,10 @@ def bar_charts(rows: list[dict], folder: str | Path) -> list[Path]:
     return paths
 
 
+# where the table of ``benchmarks/results`` also looks for runs of a current setting (the stability ablations')
+DEFAULT_ALSO = ("benchmarks/stability/results",)
+
+
 def write_results(results: str | Path, out: str | Path, command: str,
                   also: tuple[str | Path, ...] = ()) -> tuple[list[dict], list[Path]]:
     """From the summaries in ``results`` and its subfolders (e.g. ``earlier/``, the runs of settings since

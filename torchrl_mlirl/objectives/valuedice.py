@@ -148,12 +148,8 @@ class ValueDICELoss(LossModule):
 
     def _orthogonal_reg(self) -> torch.Tensor:
         """``Σ_W ‖W Wᵀ ⊙ (1 − I)‖²`` over the actor's 2-D parameters (``nn.Linear`` weights ``[out, in]``)."""
-        total = torch.zeros(())
-        for w in self.actor_network_params.values(True, True):
-            if w.ndim == 2:
-                gram = w @ w.T
-                total = total + (gram - torch.diag_embed(gram.diagonal())).square().sum()
-        return total
+        grams = [w @ w.T for w in self.actor_network_params.values(True, True) if w.ndim == 2]
+        return sum((g.square().sum() - g.diagonal().square().sum() for g in grams), torch.zeros(()))
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         k = self.tensor_keys
