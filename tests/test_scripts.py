@@ -602,6 +602,33 @@ def test_world_model_fit_runs_once_for_runs_side_by_side(hopper_random, tmp_path
     assert 0 < rec["holdout_mse_best"] <= rec["holdout_mse_elites"] and rec["target_variance"] > 0
 
 
+def test_world_model_with_a_lower_cap_fits_beside_a_longer_fits_checkpoint(hopper_random, tmp_path):
+    """A fit capped below the epoch the shared fit checkpoint has reached (it is keyed without the stopping rule)
+    fits from scratch into a sibling checkpoint: it equals a fresh fit with that cap, and the longer fit's
+    checkpoint is left as it was (before, the run refused to start: "past max_epochs")."""
+    from torchrl_mlirl.checkpoint import safe_load
+    from torchrl_mlirl.config import load_config
+    from torchrl_mlirl.world_model import get_world_model, world_model_files
+
+    overrides = {k: json.loads(v) for k, v in (kv.split("=") for kv in TINY)}
+    td = hopper_random[:500]
+
+    def fit(max_epochs, root):
+        cfg = load_config("hopper", "medium-expert", overrides={**overrides, "model_max_epochs": max_epochs})
+        path, fit_path = world_model_files("local", cfg, root)
+        return get_world_model(td, cfg, path, fit_path), fit_path
+
+    _, long_fit = fit(2, tmp_path / "a")
+    before = safe_load(long_fit)
+    short, _ = fit(1, tmp_path / "a")
+    sibling = long_fit.with_name(long_fit.name.replace(".fit.pt", "-max1.fit.pt"))
+    assert sibling.exists() and safe_load(sibling)["epoch"] == 1
+    after = safe_load(long_fit)
+    assert after["epoch"] == 2 and all(torch.equal(before["model"][k], after["model"][k]) for k in before["model"])
+    fresh, _ = fit(1, tmp_path / "b")
+    assert short.fingerprint() == fresh.fingerprint()
+
+
 def test_train_mlirl_fit_only_fits_and_stops(hopper_random, tmp_path, capsys):
     import train_mlirl
 

@@ -4,7 +4,8 @@ The ensemble a run trains in is keyed by what changes its weights: the dataset, 
 hidden widths, a reward head for the oracle), the fit settings (holdout, epochs, patience, bf16) and the fit's
 seed (``MLIRLConfig.model_seed``, else the run's ``seed``). Seeds that share one ``model_seed`` share one fit, as
 the reference code does. The file lies next to a local dataset (``<dataset>/../world_models/``), else in the data
-cache; the fit's per-epoch checkpoint (``*.fit.pt``) beside it makes a killed fit resume.
+cache; the fit's per-epoch checkpoint (``*.fit.pt``) beside it makes a killed fit resume, and a fit with a higher
+``model_max_epochs`` continue it (a lower cap fits beside it: ``resumable_fit_path``).
 
 Example:
     >>> from torchrl_mlirl.config import MLIRLConfig
@@ -81,6 +82,7 @@ def get_world_model(transitions: TensorDict, cfg: MLIRLConfig, path: str | Path,
         seed_everything(model_seed(cfg))
         wm = GaussianEnsemble(spec.obs_dim, spec.act_dim, cfg.num_members, cfg.num_elites, cfg.model_hidden,
                               predict_reward=cfg.method == "oracle").to(resolve_device(cfg.device))
+        fit_path = resumable_fit_path(fit_path, cfg.model_max_epochs)
         fit = FitConfig(holdout_fraction=cfg.model_holdout_fraction, max_holdout=cfg.model_max_holdout,
                         max_epochs=cfg.model_max_epochs, patience=cfg.model_patience, seed=model_seed(cfg),
                         bf16=cfg.model_bf16, checkpoint_path=None if fit_path is None else str(fit_path))
@@ -92,6 +94,26 @@ def get_world_model(transitions: TensorDict, cfg: MLIRLConfig, path: str | Path,
         print(f"world model: {report.epochs} epochs, holdout MSE {min(report.holdout_mse):.4g} "
               f"(target variance {report.target_variance:.4g}), saved to {path}", flush=True)
         return wm
+
+
+def resumable_fit_path(fit_path: str | Path | None, max_epochs: int) -> Path | None:
+    """The fit checkpoint a fit capped at ``max_epochs`` resumes from and writes: ``fit_path``, unless a longer fit
+    of the same model has already run past that cap there (its weights are not those of a ``max_epochs``-epoch
+    fit), then a sibling keyed by the cap (``…-max<epochs>.fit.pt``), so that the longer fit's checkpoint stays.
+
+    Example:
+        >>> import tempfile, torch
+        >>> d = Path(tempfile.mkdtemp())
+        >>> torch.save({"epoch": 150}, d / "wm.fit.pt")
+        >>> resumable_fit_path(d / "wm.fit.pt", 150).name, resumable_fit_path(d / "wm.fit.pt", 40).name
+        ('wm.fit.pt', 'wm-max40.fit.pt')
+    """
+    if fit_path is None:
+        return None
+    fit_path = Path(fit_path)
+    if not fit_path.exists() or safe_load(fit_path)["epoch"] <= max_epochs:
+        return fit_path
+    return fit_path.with_name(fit_path.name.removesuffix(".fit.pt") + f"-max{max_epochs}.fit.pt")
 
 
 def _fit_record(report: str | None, path: Path) -> dict:
