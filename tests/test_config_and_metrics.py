@@ -29,6 +29,7 @@ def test_reference_table_values():
     w = load_config("walker2d", "medium-expert")  # adopted: benchmarks/stability, walker2d-oracle fit150_real05_critic_ln
     assert (w.num_members, w.model_max_epochs, w.real_ratio, w.critic_layer_norm) == (7, 150, 0.5, True)
     assert (w.horizon, w.penalty_coef, w.penalty) == (37, 0.99, "ensemble_std")
+    assert w.actor_ema == 0.005  # adopted: walker2d-mlirl softplus_ema
     for ds in ("medium", "medium-replay", "medium-expert"):  # adopted: walker2d-mlirl softplus_reward
         assert load_config("walker2d", ds).reward_output == "softplus"
     # the table's settings: per task the budget and world-model fit the stability groups measured, one fit shared by
