@@ -5,7 +5,7 @@ hidden widths, a reward head for the oracle), the fit settings (holdout, epochs,
 seed (``MLIRLConfig.model_seed``, else the run's ``seed``). Seeds that share one ``model_seed`` share one fit, as
 the reference code does. The file lies next to a local dataset (``<dataset>/../world_models/``), else in the data
 cache; the fit's per-epoch checkpoint (``*.fit.pt``) beside it makes a killed fit resume, and a fit with a higher
-``model_max_epochs`` continue it (a lower cap fits beside it: ``resumable_fit_path``).
+``model_max_epochs`` continues it (a lower cap fits beside it: ``resumable_fit_path``).
 
 Example:
     >>> from torchrl_mlirl.config import MLIRLConfig
