@@ -15,6 +15,9 @@ Methods: ``mlirl``, ``clare``, ``oracle`` (true reward: an upper reference), ``b
 ``transfer`` (the model-based SAC on the frozen r_θ of the ``mlirl`` cell of dataset
 ``--transfer-from`` with the same task, demos and seed; transfer cells run after all others).
 
+``--check`` runs nothing: it makes the checks a run starts with (a finished cell, or a finished sibling seed of an
+asked cell, that ran under other settings is refused, as above) and lists the cells a run would start.
+
 Budgets are gradient steps: ``--budget-steps N`` gives every method N (SAC updates for mlirl/oracle/transfer,
 i.e. N / ``sac_updates_per_iter`` iterations; actor steps for the model-free methods). Per method, ``--set``
 (``MLIRLConfig`` fields), ``--bc-set`` (``BCConfig``) and ``--il-set`` (``OfflineILConfig``) override; without
@@ -236,6 +239,9 @@ def main(argv=None) -> int:
     p.add_argument("--bc-set", nargs="*", default=[], metavar="KEY=VALUE", help="BCConfig overrides (bc)")
     p.add_argument("--il-set", nargs="*", default=[], metavar="KEY=VALUE",
                    help="OfflineILConfig overrides (iqlearn, valuedice, valuedice_demos)")
+    p.add_argument("--check", action="store_true",
+                   help="only make the checks a run starts with (finished cells and their sibling seeds against the "
+                        "asked settings) and list the cells it would start; runs and writes nothing")
     p.add_argument("--budget-steps", type=int, default=None,
                    help="gradient steps of every method (SAC updates for mlirl/oracle/transfer, actor steps for the "
                         "others); the --set lists may still override")
@@ -258,6 +264,10 @@ def main(argv=None) -> int:
                          "folder share one setting: pin the old values with --set (an ablation group's 'set'), or "
                          "use another --results-dir and --runs-dir")
     todo = [c for c in cells if not cell_files(a, c)[2].exists()]  # finished cells are skipped
+    if a.check:
+        print(f"{len(cells)} cells, {len(cells) - len(todo)} finished under the asked settings; to run: "
+              + (", ".join(cell_files(a, c)[0] for c in todo) or "none"), flush=True)
+        return 0
     # transfer cells need their source ML-IRL run's reward: a second wave, after everything else
     waves = [[c for c in todo if c[2] != "transfer"], [c for c in todo if c[2] == "transfer"]]
     print(f"{len(cells)} cells, {len(cells) - len(todo)} finished earlier, backend {a.backend}", flush=True)

@@ -181,6 +181,19 @@ def test_ablation_table_reads_each_rows_seeds(tmp_path):
     assert "--set num_iters=50 horizon=5" in h5["command"]
 
 
+def test_every_ablation_rows_committed_results_are_what_its_command_runs():
+    """STABILITY.md's commands reproduce its rows: a per-task config that adopts a setting (walker2d's
+    ``actor_ema``) changes what an earlier row's command runs, unless the group pins the value its rows ran with."""
+    sys.path.insert(0, str(ROOT / "benchmarks" / "stability"))
+    import ablations
+
+    groups = json.loads((ROOT / "benchmarks" / "stability" / "ablations.json").read_text())
+    assert ablations.check(groups, {n: g["rows"] for n, g in groups.items()}, "runs/stability", "experts") == []
+    unpinned = {**groups["walker2d-mlirl"], "set": [x for x in groups["walker2d-mlirl"]["set"] if x != "actor_ema=null"]}
+    stale = ablations.check({"walker2d-mlirl": unpinned}, {"walker2d-mlirl": unpinned["rows"][:1]}, "runs", "experts")
+    assert len(stale) == 1 and "actor_ema: None there, 0.005 asked" in stale[0]
+
+
 def test_ablation_run_takes_a_subset_of_a_groups_seeds(tmp_path):
     sys.path.insert(0, str(ROOT / "benchmarks" / "stability"))
     import ablations

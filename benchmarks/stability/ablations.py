@@ -12,6 +12,11 @@ change, the cell, the seeds, the budget, L10 as % of the demonstrator per seed a
     python benchmarks/stability/ablations.py --fit --groups hopper-mlirl --threads 2   # the shared world model first
     python benchmarks/stability/ablations.py --run --groups hopper-oracle --experts ../shared/experts
     python benchmarks/stability/ablations.py            # the table only, from the result files
+    python benchmarks/stability/ablations.py --check    # do the rows' results match their printed commands?
+
+``--check`` guards the table's commands: a per-task config file that adopts a setting changes what a row's command
+runs, so a group pins the values its rows ran with (e.g. ``actor_ema=null``) and ``--check`` names every row whose
+committed results its command would no longer reproduce (``scripts/benchmark.py --check``).
 """
 
 from __future__ import annotations
@@ -53,6 +58,22 @@ def fit_args(group: dict, row: dict, threads: int) -> list[list[str]]:
 def result_dir(name: str, row: dict, root: Path = HERE.relative_to(ROOT) / "results") -> Path:
     """Where a row's summaries go; relative to the repository root (the commands run there)."""
     return root / name / row["name"]
+
+
+def check(groups: dict, chosen: dict[str, list[dict]], runs_dir: str, experts: str) -> list[str]:
+    """The rows (of ``chosen``: group name -> rows) whose committed results ran under other settings than the row's
+    command asks today, one ``"group/row: why"`` each (``scripts/benchmark.py --check``'s refusal)."""
+    sys.path.insert(0, str(ROOT / "scripts"))
+    from benchmark import main as benchmark_main
+
+    out = []
+    for name, rows in chosen.items():
+        for row in rows:
+            try:
+                benchmark_main([*row_args(groups[name], row, name, runs_dir, experts), "--check"])
+            except SystemExit as e:
+                out.append(f"{name}/{row['name']}: {e}")
+    return out
 
 
 def fmt(v: float | None) -> str:
@@ -127,6 +148,9 @@ def main(argv=None) -> int:
                    help="first fit the world models the rows read (on --threads threads; cached, resumable)")
     p.add_argument("--threads", type=int, default=2, help="threads of the --fit")
     p.add_argument("--run", action="store_true", help="run the rows' missing runs first (resumable)")
+    p.add_argument("--check", action="store_true",
+                   help="only check that each row's results are what its command runs today (exit 1 naming the "
+                        "rows that are not); writes nothing")
     p.add_argument("--seeds", type=int, nargs="*", default=None,
                    help="with --run: only these of each group's seeds (default: all; others must be the group's)")
     p.add_argument("--workers", type=int, default=2, help="runs at a time within a row")
@@ -137,6 +161,10 @@ def main(argv=None) -> int:
     groups = json.loads(Path(a.spec).read_text())
     chosen = {name: [row for row in group["rows"] if a.rows is None or row["name"] in a.rows]
               for name, group in groups.items() if a.groups is None or name in a.groups}
+    if a.check:
+        stale = check(groups, chosen, a.runs_dir, a.experts)
+        print("\n".join(stale) or "every row's results match its command", flush=True)
+        return 1 if stale else 0
     if a.fit:
         for name, rows in chosen.items():
             # rows that leave the world model alone give the same model: the later fits find it cached
