@@ -46,6 +46,13 @@ def test_reference_table_values():
         h = load_config("hopper", ds)
         assert (h.num_members, h.real_ratio, h.critic_layer_norm, h.reward_estimator, h.reward_output) == (
             7, 0.5, True, "trajectory", "softplus"), ds
+    # the cells measured on no core of their own take their task's medium-expert core (hopper medium has its own:
+    # the hopper-medium-mlirl group, without the actor's average)
+    core = ("real_ratio", "critic_layer_norm", "reward_estimator", "reward_output", "actor_ema")
+    for task, ds in (("hopper", "medium-replay"), ("walker2d", "medium"), ("walker2d", "medium-replay"),
+                     ("halfcheetah", "medium"), ("halfcheetah", "medium-replay")):
+        c, me = load_config(task, ds), load_config(task, "medium-expert")
+        assert [getattr(c, k) for k in core] == [getattr(me, k) for k in core], (task, ds)
     assert run_config("bc", "hopper", "medium-expert", overrides={"num_steps": 7}).num_steps == 7
 
 
