@@ -60,12 +60,17 @@ def result_dir(name: str, row: dict, root: Path = HERE.relative_to(ROOT) / "resu
     return root / name / row["name"]
 
 
+def benchmark_main(argv: list[str]) -> int:
+    """``scripts/benchmark.py``'s ``main`` (the harness every row runs through)."""
+    sys.path.insert(0, str(ROOT / "scripts"))
+    from benchmark import main
+
+    return main(argv)
+
+
 def check(groups: dict, chosen: dict[str, list[dict]], runs_dir: str, experts: str) -> list[str]:
     """The rows (of ``chosen``: group name -> rows) whose committed results ran under other settings than the row's
     command asks today, one ``"group/row: why"`` each (``scripts/benchmark.py --check``'s refusal)."""
-    sys.path.insert(0, str(ROOT / "scripts"))
-    from benchmark import main as benchmark_main
-
     out = []
     for name, rows in chosen.items():
         for row in rows:
@@ -171,9 +176,6 @@ def main(argv=None) -> int:
             for args in dict.fromkeys(tuple(x) for row in rows for x in fit_args(groups[name], row, a.threads)):
                 subprocess.run([sys.executable, str(ROOT / "scripts" / "train_mlirl.py"), *args], cwd=ROOT, check=True)
     if a.run:
-        sys.path.insert(0, str(ROOT / "scripts"))
-        from benchmark import main as benchmark_main
-
         for name, rows in chosen.items():
             group = groups[name]
             if a.seeds is not None and set(a.seeds) - set(group["seeds"]):
