@@ -34,8 +34,9 @@ def test_reference_table_values():
         assert load_config("walker2d", ds).reward_output == "softplus"
     # the table's settings: per task the budget and world-model fit the stability groups measured, one fit shared by
     # the seeds (model_seed 0); BC and the other baselines get the same budget in gradient steps
-    # (hopper medium: a 150-epoch fit, the hopper-medium-oracle fit150 row)
-    for task, budget, epochs in (("hopper", 50, (150, 40, 40)), ("walker2d", 50, (150,) * 3),
+    # (hopper medium: a 150-epoch fit, the hopper-medium-oracle fit150 row; walker2d: 100k updates, the
+    # walker2d-mlirl softplus_ema_100k and walker2d-oracle fit150_real05_critic_ln_ema_100k rows)
+    for task, budget, epochs in (("hopper", 50, (150, 40, 40)), ("walker2d", 100, (150,) * 3),
                                  ("halfcheetah", 150, (40,) * 3)):
         for ds, ep in zip(("medium", "medium-replay", "medium-expert"), epochs):
             c = load_config(task, ds)
