@@ -5,6 +5,14 @@ learning curves with a band over seeds (``curves_<task>-<dataset>-d<demos>.png``
 made under a cell's current setting. The charts go to ``plots/`` beside ``--out`` (``benchmarks/plots/``).
 
     python scripts/aggregate_results.py
+
+After a per-task config file adopts a change, ``--retire NAME`` first files the runs it retired away into
+``benchmarks/results/earlier/NAME/`` (``torchrl_mlirl.results.retire``): it moves the runs of ``--results`` whose
+setting is not their cell's current one any more, and, with ``--retire-fields``, copies the ``--also`` runs that
+differ from their cell's current setting in those fields only (the stability rows that were the headline). Add a
+paragraph on NAME to ``benchmarks/results/earlier/README.md``. ``--dry-run`` lists what it would move, and stops.
+
+    python scripts/aggregate_results.py --retire walker2d_me_50k --retire-fields num_iters
 """
 
 from __future__ import annotations
@@ -12,7 +20,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from torchrl_mlirl.results import DEFAULT_ALSO, write_results
+from torchrl_mlirl.results import DEFAULT_ALSO, retire, write_results
 
 
 def main(argv=None) -> int:
@@ -21,7 +29,23 @@ def main(argv=None) -> int:
     p.add_argument("--out", default="benchmarks/RESULTS.md")
     p.add_argument("--also", nargs="*", default=list(DEFAULT_ALSO),
                    help="folders (searched recursively) whose runs of a cell's current setting count too")
+    p.add_argument("--retire", metavar="NAME", help="first move the runs of earlier settings to earlier/NAME/")
+    p.add_argument("--retire-fields", nargs="+", default=(), metavar="FIELD",
+                   help="with --retire: also copy the --also runs that differ from today's setting in these only")
+    p.add_argument("--dry-run", action="store_true", help="with --retire: list what it would move and stop")
     a = p.parse_args(argv)
+    if (a.retire_fields or a.dry_run) and not a.retire:
+        p.error("--retire-fields and --dry-run go with --retire NAME")
+    if a.retire:
+        try:
+            moves = retire(a.results, a.retire, also=tuple(a.also), fields=tuple(a.retire_fields), dry_run=a.dry_run)
+        except FileExistsError as e:
+            p.error(str(e))
+        for src, dst, how in moves:
+            print(f"{'would be ' if a.dry_run else ''}{how}: {src} -> {dst}")
+        print(f"{len(moves)} files {'to file away' if a.dry_run else 'filed away'} under earlier/{a.retire}/")
+        if a.dry_run:
+            return 0
     cmd = "python scripts/aggregate_results.py" + ("" if a.results == "benchmarks/results" else f" --results {a.results}")
     if a.also != list(DEFAULT_ALSO):
         cmd += " --also" + "".join(f" {x}" for x in a.also)

@@ -247,3 +247,53 @@ def test_setting_diff_names_what_a_run_ran_otherwise():
     assert setting_diff({**old, "config": None}) is None
     assert setting_diff(summary("bc", num_steps=1)) == [
         f"num_steps: 1 there, {run_config('bc', 'hopper', 'medium-expert').num_steps} now"]
+
+
+def test_retire_files_away_the_runs_a_change_retired(tmp_path):
+    """``aggregate_results.py --retire NAME`` moves the results folder's runs of an earlier setting (with their curve
+    and re-scoring) to ``earlier/NAME/``, copies the ablation runs that differ from today's setting only in the
+    adopted fields, leaves everything else, refuses to overwrite, and the table then lists the copies as the
+    earlier setting. A chart no current run draws any more is deleted."""
+    sys.path.insert(0, str(ROOT / "scripts"))
+    import aggregate_results
+
+    def summary(method, seed, **over):
+        cfg = json.loads(json.dumps(dataclasses.asdict(run_config(method, "hopper", "medium-expert", seed))))
+        return json.dumps({**run("hopper", method, seed, 800, 900), "setting_diff": None, "config": {**cfg, **over}})
+
+    res, also = tmp_path / "results", tmp_path / "ablations"
+    for folder in (res, also / "g" / "headline", also / "g" / "other", tmp_path / "plots"):
+        folder.mkdir(parents=True)
+    (res / "bc-now.json").write_text(summary("bc", 0))
+    (res / "bc-old.json").write_text(summary("bc", 1, num_steps=7))
+    (res / "bc-old.png").write_bytes(b"png")
+    (res / "bc-old.eval.json").write_text(json.dumps({"return_mean": 1.0, "num_episodes": 20}))
+    (res / "no-config.json").write_text(json.dumps(run("hopper", "bc", 2, 800, 900)))  # not comparable: stays
+    (also / "g" / "headline" / "ml.json").write_text(summary("mlirl", 0, num_iters=3))
+    (also / "g" / "other" / "ml2.json").write_text(summary("mlirl", 1, num_iters=3, reward_lr=0.5))
+    (also / "g" / "other" / "ml3.json").write_text(summary("mlirl", 2))
+    stale = tmp_path / "plots" / "curves_walker2d-medium-d5.png"
+    stale.write_bytes(b"old chart")
+    args = ["--results", str(res), "--out", str(tmp_path / "RESULTS.md"), "--also", str(also)]
+
+    assert aggregate_results.main([*args, "--retire", "n", "--retire-fields", "num_iters", "--dry-run"]) == 0
+    assert (res / "bc-old.json").exists() and not (res / "earlier").exists() and stale.exists()  # listed only
+    assert aggregate_results.main([*args, "--retire", "n", "--retire-fields", "num_iters"]) == 0
+    earlier = res / "earlier" / "n"
+    assert sorted(f.name for f in earlier.iterdir()) == ["bc-old.eval.json", "bc-old.json", "bc-old.png", "ml.json"]
+    assert sorted(f.name for f in res.iterdir()) == ["bc-now.json", "earlier", "no-config.json"]
+    assert (also / "g" / "headline" / "ml.json").exists()  # copied: its ablation row stays whole
+    md = (tmp_path / "RESULTS.md").read_text()
+    assert "| hopper | medium-expert | mlirl | 5 | earlier: num_iters | 1 (0) |" in md
+    assert "| hopper | medium-expert | bc | 5 | earlier: num_steps | 1 (1) |" in md
+    assert not stale.exists() and (tmp_path / "plots" / "bars_hopper.png").exists()
+    # again: nothing left to move, the copies already there are the same bytes
+    assert aggregate_results.main([*args, "--retire", "n", "--retire-fields", "num_iters"]) == 0
+    # a file of that name already filed with other contents: refused, nothing moved
+    (res / "ml.json").write_text(summary("mlirl", 1, num_iters=4))
+    (res / "bc-old.json").write_text(summary("bc", 1, num_steps=8))
+    with pytest.raises(SystemExit):
+        aggregate_results.main([*args, "--retire", "n"])
+    assert (res / "ml.json").exists() and json.loads((earlier / "bc-old.json").read_text())["config"]["num_steps"] == 7
+    with pytest.raises(SystemExit):
+        aggregate_results.main([*args, "--retire-fields", "num_iters"])  # without --retire: an error

@@ -494,6 +494,64 @@ def bar_charts(rows: list[dict], folder: str | Path) -> list[Path]:
 
 # where the table of ``benchmarks/results`` also looks for runs of a current setting (the stability ablations')
 DEFAULT_ALSO = ("benchmarks/stability/results",)
+EARLIER = "earlier"
+"""The subfolder of a results folder that holds the runs of settings since replaced, one folder per change."""
+
+
+def _run_files(summary: Path) -> list[Path]:
+    """A run's files beside its summary ``<cell>.json``: itself, its curve ``<cell>.png`` and its re-scoring
+    ``<cell>.eval.json``, those that exist."""
+    return [f for f in (summary, summary.with_suffix(".png"), summary.with_suffix(".eval.json")) if f.exists()]
+
+
+def retire(results: str | Path, name: str, also: tuple[str | Path, ...] = (), fields: tuple[str, ...] = (),
+           dry_run: bool = False) -> list[tuple[Path, Path, str]]:
+    """File away the runs a change of setting retired, into ``<results>/earlier/<name>/``: every run at the top of
+    ``results`` whose setting is not its cell's current one any more (:func:`is_current`; a run that records no
+    config, or that this checkout cannot configure, stays) is **moved** there, so that ``scripts/benchmark.py``
+    runs its cell again instead of refusing it; from the ``also`` folders (the stability ablations'), every run
+    whose setting differs from its cell's current one in some of ``fields`` and nothing else (the fields the change
+    adopted, e.g. ``num_iters``: the rows that were the cell's headline just before) is **copied** there, so that
+    ``RESULTS.md`` keeps listing them as an earlier setting while their ablation rows stay whole. A run's curve
+    (``.png``) and re-scoring (``.eval.json``) go with it. Nothing is overwritten: a file already there with other
+    bytes raises before anything moves. Returns ``(from, to, "moved" | "copied")`` per file (with ``dry_run``: what
+    it would do, doing nothing).
+
+    >>> import tempfile
+    >>> from torchrl_mlirl.config import run_config
+    >>> res = Path(tempfile.mkdtemp())
+    >>> cfg = dataclasses.asdict(run_config("bc", "hopper", "medium-expert", seed=0))
+    >>> run = {"task": "hopper", "dataset": "medium-expert", "method": "bc", "num_demos": 5, "seed": 0,
+    ...        "final_return": 1.0}
+    >>> _ = (res / "now.json").write_text(json.dumps({**run, "config": cfg}))
+    >>> _ = (res / "old.json").write_text(json.dumps({**run, "seed": 1, "config": {**cfg, "seed": 1, "lr": 1.0}}))
+    >>> [(a.name, str(b.relative_to(res)), how) for a, b, how in retire(res, "lr_1")]
+    [('old.json', 'earlier/lr_1/old.json', 'moved')]
+    """
+    import shutil
+
+    dest = Path(results) / EARLIER / name
+    plan = []
+    for s in load_summaries(results):
+        if is_current(s) or s["setting_diff"] is None:
+            continue
+        plan += [(f, dest / f.name, "moved") for f in _run_files(Path(s["source"]))]
+    if fields:
+        for s in (s for folder in also for s in load_summaries(folder, recursive=True)):
+            if not is_current(s) and s["setting_diff"] and {d.split(":")[0] for d in s["setting_diff"]} <= set(fields):
+                plan += [(f, dest / f.name, "copied") for f in _run_files(Path(s["source"]))]
+    clash = [f"{b} (from {a})" for a, b, _ in plan if b.exists() and b.read_bytes() != a.read_bytes()]
+    clash += [f"{b} (from {a})" for i, (a, b, _) in enumerate(plan) if any(b == y and a != x for x, y, _ in plan[:i])]
+    if clash:
+        raise FileExistsError(f"{dest} already holds other files of these names, nothing moved: " + ", ".join(clash))
+    if not dry_run:
+        dest.mkdir(parents=True, exist_ok=True)
+        for a, b, how in plan:
+            if how == "moved":
+                shutil.move(a, b)
+            else:
+                shutil.copy2(a, b)
+    return plan
 
 
 def write_results(results: str | Path, out: str | Path, command: str,
@@ -501,7 +559,8 @@ def write_results(results: str | Path, out: str | Path, command: str,
     """From the summaries in ``results`` and its subfolders (e.g. ``earlier/``, the runs of settings since
     replaced): the table at ``out`` (``RESULTS.md``; ``command`` is the one it names to regenerate it), and in
     ``plots/`` beside it the per-task bar charts and, per task × dataset × demos, learning curves with a band over
-    seeds (one line per method), both of current-setting runs only. The folders in ``also`` (searched the same way,
+    seeds (one line per method), both of current-setting runs only; a ``bars_*``/``curves_*`` chart there that
+    no current run draws any more is deleted. The folders in ``also`` (searched the same way,
     e.g. the stability ablations' results) add their runs of a current setting (:func:`is_current`): a run counts
     wherever it was made, once per cell, setting and seed. Returns the table's rows and the charts' paths."""
     from .checkpoint import atomic_write_text
@@ -532,4 +591,6 @@ def write_results(results: str | Path, out: str | Path, command: str,
         plot_seed_bands(dict(sorted(by_method.items())), path, f"{task} {dataset}, {demos} demos: mean ± std over "
                         "seeds", window=10)
         charts.append(path)
+    for stale in {*plots.glob("bars_*.png"), *plots.glob("curves_*.png")} - set(charts):
+        stale.unlink()  # a chart of a task or cell that has no current-setting run any more
     return rows, charts
