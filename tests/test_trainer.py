@@ -369,6 +369,30 @@ def test_termination_rule_reaches_every_model_env(parts, tmp_path):
         make(parts, tmp_path / "bad", termination_rule="some")
 
 
+def test_cosine_reward_lr_schedule_settles_the_reward(parts, tmp_path):
+    """``reward_lr_schedule="cosine"``: each reward phase steps r_θ's Adam at ``reward_lr · lr_factor`` of the
+    configured budget (logged as ``reward_lr``) while SAC's rate stays put; the budget cannot change on resume; an
+    unknown schedule is refused by name."""
+    from torchrl_mlirl.optim import lr_factor
+
+    tr = make(parts, tmp_path / "rcos", reward_lr_schedule="cosine", reward_lr=1e-2, num_iters=4)
+    tr.train(num_iters=3)
+    assert tr.reward_optim.param_groups[0]["lr"] == pytest.approx(1e-2 * lr_factor("cosine", 2, 4))
+    tr.close()
+    resumed = make(parts, tmp_path / "rcos", reward_lr_schedule="cosine", reward_lr=1e-2, num_iters=4)
+    resumed.train()
+    resumed.close()
+    scalars = tmp_path / "rcos" / "mlirl" / "scalars"
+    logged = [float(line.split(",")[1]) for line in (scalars / "reward_lr.csv").read_text().split()]
+    assert logged == pytest.approx([1e-2 * lr_factor("cosine", i, 4) for i in range(4)])
+    assert resumed.reward_optim.param_groups[0]["lr"] == pytest.approx(logged[-1]) and logged[-1] < 0.15e-2
+    assert {float(line.split(",")[1]) for line in (scalars / "sac_lr.csv").read_text().split()} == {resumed.cfg.lr}
+    with pytest.raises(ValueError, match=r"num_iters: 4 there, 6 now.*learning-rate schedule's curve"):
+        make(parts, tmp_path / "rcos", reward_lr_schedule="cosine", reward_lr=1e-2, num_iters=6)
+    with pytest.raises(ValueError, match="unknown reward_lr_schedule 'linear'"):
+        make(parts, tmp_path / "bad", reward_lr_schedule="linear")
+
+
 def test_cosine_lr_schedule_follows_the_budget(parts, tmp_path):
     """``lr_schedule="cosine"``: each iteration's SAC learning rate is ``lr · lr_factor`` of the configured budget
     (logged as ``sac_lr``), on the same curve after a resume; the budget of such a run cannot be changed on resume;
@@ -387,7 +411,7 @@ def test_cosine_lr_schedule_follows_the_budget(parts, tmp_path):
               (tmp_path / "cos" / "mlirl" / "scalars" / "sac_lr.csv").read_text().split()]
     assert logged == pytest.approx([lr * lr_factor("cosine", i, 4, 0.1) for i in range(4)])
     assert logged[-1] < 0.3 * lr and all(a > b for a, b in zip(logged, logged[1:]))
-    with pytest.raises(ValueError, match=r"num_iters: 4 there, 6 now.*lr_schedule's curve"):
+    with pytest.raises(ValueError, match=r"num_iters: 4 there, 6 now.*learning-rate schedule's curve"):
         make(parts, tmp_path / "cos", lr_schedule="cosine", lr_final_fraction=0.1, num_iters=6)
     with pytest.raises(ValueError, match="unknown lr_schedule 'linear'"):
         make(parts, tmp_path / "bad", lr_schedule="linear")

@@ -171,13 +171,15 @@ another workdir (train_mlirl.py: --no-resume)
     """
     if saved is None:
         return
-    # under an annealed learning rate (lr_schedule) the budget shapes every update, not only the run's length
-    annealed = saved.get("lr_schedule", "constant") != "constant" or current.get("lr_schedule", "constant") != "constant"
+    # under an annealed learning rate (lr_schedule, reward_lr_schedule) the budget shapes every update, not only the
+    # run's length
+    annealed = any(cfg.get(k, "constant") != "constant" for cfg in (saved, current)
+                   for k in ("lr_schedule", "reward_lr_schedule"))
     diff = config_diff(saved, current, RESUMABLE_CHANGES - {"num_iters"} if annealed else RESUMABLE_CHANGES,
                        defaults or {})
     if diff:
         may = ("the evaluation, logging and checkpoint cadence may change; the run length may not, as it sets the "
-               "lr_schedule's curve" if annealed else "the run length and the evaluation, logging and checkpoint "
+               "learning-rate schedule's curve" if annealed else "the run length and the evaluation, logging and checkpoint "
                "cadence may change")
         raise ValueError(f"{path} was written with other settings ({'; '.join(diff)}); resume with the same "
                          f"settings (only {may}) or start over in another workdir (train_mlirl.py: --no-resume)")

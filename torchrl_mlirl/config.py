@@ -149,6 +149,11 @@ class MLIRLConfig:
     """Reward gradient steps per reward phase."""
     reward_lr: float = 1e-4
     """Adam learning rate of r_θ."""
+    reward_lr_schedule: str = "constant"
+    """How r_θ's learning rate moves over the budget of ``num_iters`` iterations, as ``lr_schedule`` moves SAC's:
+    ``"constant"``, or ``"cosine"``, a half cosine from ``reward_lr`` down to 0 at the end of the budget, so that
+    the reward settles and the final window's policy trains against an r_θ that hardly moves any more (the oracle's
+    condition: its reward never moves)."""
     reward_weight_decay: float = 1e-3
     """Adam (coupled L2) weight decay of r_θ (the reference's value)."""
     reward_estimator: str = "mean"
@@ -364,7 +369,8 @@ def parse_overrides(items: list[str]) -> dict[str, Any]:
     return out
 
 
-_REWARD_LEARNING = ("reward_every", "reward_steps", "reward_lr", "reward_weight_decay", "reward_estimator",
+_REWARD_LEARNING = ("reward_every", "reward_steps", "reward_lr", "reward_lr_schedule", "reward_weight_decay",
+                    "reward_estimator",
                     "reward_gamma", "reward_agent_source", "reward_rollouts_per_demo", "reward_horizon", "reward_l2",
                     "reward_grad_penalty")
 _CLARE = ("clare_threshold", "clare_uncertainty", "clare_reg_coef", "clare_batch_size")

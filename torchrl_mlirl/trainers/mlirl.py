@@ -71,7 +71,7 @@ from ..loggers import log_metrics, make_logger, rewind_logger
 from ..metrics import pearson, spearman
 from ..modules import GaussianEnsemble, make_qvalue, make_reward_model, make_sac_actor, resolve_termination
 from ..objectives import CLARERewardLoss, MLIRLRewardLoss, clare_weights
-from ..optim import adam, lr_factor
+from ..optim import LR_SCHEDULES, adam, lr_factor
 from ..protocol import is_eval_iteration
 from ..tasks import get_task
 from .sac import compile_loss, sac_step
@@ -154,6 +154,8 @@ class MLIRLTrainer:
                              "'buffer' samples unordered model transitions: use reward_agent_source='rollouts' or "
                              "reward_estimator='mean'")
         lr_factor(cfg.lr_schedule, 0, cfg.num_iters, cfg.lr_final_fraction)  # raises on an unknown schedule
+        if cfg.reward_lr_schedule not in LR_SCHEDULES:
+            raise ValueError(f"unknown reward_lr_schedule {cfg.reward_lr_schedule!r}; choose from {LR_SCHEDULES}")
         if cfg.reward_std is not None and not (math.isfinite(cfg.reward_std) and cfg.reward_std > 0):
             raise ValueError(f"reward_std must be a positive number or None, got {cfg.reward_std!r}")
         self.method = cfg.method
@@ -509,6 +511,9 @@ class MLIRLTrainer:
         t_sac = time.perf_counter()
         logs.update({k: float(out[k]) for k in ("loss_actor", "loss_qvalue", "loss_alpha", "alpha", "entropy")})
         if self.learns_reward and st["iteration"] % cfg.reward_every == 0:
+            logs["reward_lr"] = cfg.reward_lr * lr_factor(cfg.reward_lr_schedule, st["iteration"], cfg.num_iters)
+            for group in self.reward_optim.param_groups:
+                group["lr"] = logs["reward_lr"]
             logs.update({k: float(v) for k, v in self.reward_update().items()})
             if self._std_pairs is not None:
                 logs["reward_scale"] = self.rescale_reward()
