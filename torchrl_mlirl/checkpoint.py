@@ -179,8 +179,8 @@ another workdir (train_mlirl.py: --no-resume)
                        defaults or {})
     if diff:
         may = ("the evaluation, logging and checkpoint cadence may change; the run length may not, as it sets the "
-               "learning-rate schedule's curve" if annealed else "the run length and the evaluation, logging and checkpoint "
-               "cadence may change")
+               "learning-rate schedule's curve" if annealed
+               else "the run length and the evaluation, logging and checkpoint cadence may change")
         raise ValueError(f"{path} was written with other settings ({'; '.join(diff)}); resume with the same "
                          f"settings (only {may}) or start over in another workdir (train_mlirl.py: --no-resume)")
 

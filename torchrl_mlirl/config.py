@@ -370,9 +370,8 @@ def parse_overrides(items: list[str]) -> dict[str, Any]:
 
 
 _REWARD_LEARNING = ("reward_every", "reward_steps", "reward_lr", "reward_lr_schedule", "reward_weight_decay",
-                    "reward_estimator",
-                    "reward_gamma", "reward_agent_source", "reward_rollouts_per_demo", "reward_horizon", "reward_l2",
-                    "reward_grad_penalty")
+                    "reward_estimator", "reward_gamma", "reward_agent_source", "reward_rollouts_per_demo",
+                    "reward_horizon", "reward_l2", "reward_grad_penalty")
 _CLARE = ("clare_threshold", "clare_uncertainty", "clare_reg_coef", "clare_batch_size")
 UNREAD_FIELDS: dict[str, frozenset[str]] = {
     "mlirl": frozenset(("reward_path", *_CLARE)),
