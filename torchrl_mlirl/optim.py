@@ -40,12 +40,14 @@ def adam(params: Iterable, lr: float, weight_decay: float = 0.0, fused: bool = T
     return torch.optim.Adam(params, lr=lr, weight_decay=weight_decay)
 
 
-def lr_factor(schedule: str, iteration: int, num_iters: int, final_fraction: float = 0.0) -> float:
+def lr_factor(schedule: str, iteration: int, num_iters: int, final_fraction: float = 0.0,
+              field: str = "lr_schedule") -> float:
     """The factor on the base learning rate at ``iteration`` (0-based) of a budget of ``num_iters`` iterations.
 
     ``"constant"``: 1. ``"cosine"``: a half cosine from 1 at iteration 0 to ``final_fraction`` at ``num_iters``
     (the last iteration, ``num_iters - 1``, runs slightly above it). A function of the iteration count alone, so a
-    resumed run continues on the same curve without a scheduler state.
+    resumed run continues on the same curve without a scheduler state. ``field``: the config field an unknown
+    schedule's error names.
 
     Example:
         >>> from torchrl_mlirl.optim import lr_factor
@@ -55,7 +57,7 @@ def lr_factor(schedule: str, iteration: int, num_iters: int, final_fraction: flo
         1.0
     """
     if schedule not in LR_SCHEDULES:
-        raise ValueError(f"unknown lr_schedule {schedule!r}; choose from {LR_SCHEDULES}")
+        raise ValueError(f"unknown {field} {schedule!r}; choose from {LR_SCHEDULES}")
     if not 0.0 <= final_fraction <= 1.0:
         raise ValueError(f"lr_final_fraction must be in [0, 1], got {final_fraction!r}")
     if schedule == "constant":

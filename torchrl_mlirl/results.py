@@ -540,8 +540,9 @@ def retire(results: str | Path, name: str, also: tuple[str | Path, ...] = (), fi
         for s in (s for folder in also for s in load_summaries(folder, recursive=True)):
             if not is_current(s) and s["setting_diff"] and {d.split(":")[0] for d in s["setting_diff"]} <= set(fields):
                 plan += [(f, dest / f.name, "copied") for f in _run_files(Path(s["source"]))]
-    clash = [f"{b} (from {a})" for a, b, _ in plan if b.exists() and b.read_bytes() != a.read_bytes()]
-    clash += [f"{b} (from {a})" for i, (a, b, _) in enumerate(plan) if any(b == y and a != x for x, y, _ in plan[:i])]
+    source: dict[Path, Path] = {}
+    clash = [f"{b} (from {a})" for a, b, _ in plan if source.setdefault(b, a) != a  # two runs, one name
+             or (b.exists() and b.read_bytes() != a.read_bytes())]
     if clash:
         raise FileExistsError(f"{dest} already holds other files of these names, nothing moved: " + ", ".join(clash))
     if not dry_run:

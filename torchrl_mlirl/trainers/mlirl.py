@@ -71,7 +71,7 @@ from ..loggers import log_metrics, make_logger, rewind_logger
 from ..metrics import pearson, spearman
 from ..modules import GaussianEnsemble, make_qvalue, make_reward_model, make_sac_actor, resolve_termination
 from ..objectives import CLARERewardLoss, MLIRLRewardLoss, clare_weights
-from ..optim import LR_SCHEDULES, adam, lr_factor
+from ..optim import adam, lr_factor
 from ..protocol import is_eval_iteration
 from ..tasks import get_task
 from .sac import compile_loss, sac_step
@@ -154,8 +154,7 @@ class MLIRLTrainer:
                              "'buffer' samples unordered model transitions: use reward_agent_source='rollouts' or "
                              "reward_estimator='mean'")
         lr_factor(cfg.lr_schedule, 0, cfg.num_iters, cfg.lr_final_fraction)  # raises on an unknown schedule
-        if cfg.reward_lr_schedule not in LR_SCHEDULES:
-            raise ValueError(f"unknown reward_lr_schedule {cfg.reward_lr_schedule!r}; choose from {LR_SCHEDULES}")
+        lr_factor(cfg.reward_lr_schedule, 0, cfg.num_iters, field="reward_lr_schedule")
         if cfg.reward_std is not None and not (math.isfinite(cfg.reward_std) and cfg.reward_std > 0):
             raise ValueError(f"reward_std must be a positive number or None, got {cfg.reward_std!r}")
         self.method = cfg.method
