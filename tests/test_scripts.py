@@ -196,15 +196,19 @@ def test_model_exploitation_diagnostic(hopper_random, tmp_path):
     wm.save(tmp_path / "wm.pt")
     write_dataset(hopper_random, tmp_path / "ds", {"task": "hopper"})
     args = ["--run", str(run), "--world-model", str(tmp_path / "wm.pt"), "--episodes", "2", "--window", "5",
-            "--dataset", str(tmp_path / "ds"), "--dataset-samples", "500", "--out", str(tmp_path / "diag")]
+            "--dataset", str(tmp_path / "ds"), "--dataset-samples", "500", "--phases", "0", "5", "2000",
+            "--out", str(tmp_path / "diag")]
     assert model_exploitation.main(args) == 0
     res = json.loads((tmp_path / "diag.json").read_text())
     for e in res["episodes"]:  # an untrained hopper falls: its failure is the episode's last (terminal) step
         assert e["failure_step"] == e["length"] - 1
+        # a span the episode never reaches is left out; the first covers steps 0-4
+        assert [ph["steps"] for ph in e["phases"]] == [[0, 5], [5, 2000]][: 1 + (e["length"] > 5)]
+        assert e["phases"][0]["uncertainty"] > 0
         assert 0.0 <= e["model_predicts_failure"] <= 1.0 and e["model_mse_mean"] > 0 and e["uncertainty_mean"] > 0
         assert e["reward_learned_before_failure"] is not None
     assert res["dataset"]["samples"] == 500 and -1 <= res["policy_spearman_uncertainty_vs_mse"] <= 1
-    assert "| 1 |" in (tmp_path / "diag.md").read_text()
+    assert "| 1 |" in (tmp_path / "diag.md").read_text() and "| 0-5 | 5-2000 |" in (tmp_path / "diag.md").read_text()
     # the failure predicate: halfcheetah's is a flip (it never terminates), hopper's its termination function
     obs = torch.zeros(3, 17)
     obs[1, 1], obs[2, 1] = 2.0, -1.0
