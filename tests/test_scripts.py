@@ -208,7 +208,8 @@ def test_model_exploitation_diagnostic(hopper_random, tmp_path):
         assert 0.0 <= e["model_predicts_failure"] <= 1.0 and e["model_mse_mean"] > 0 and e["uncertainty_mean"] > 0
         assert e["reward_learned_before_failure"] is not None
     assert res["dataset"]["samples"] == 500 and -1 <= res["policy_spearman_uncertainty_vs_mse"] <= 1
-    assert "| 1 |" in (tmp_path / "diag.md").read_text() and "| 0-5 | 5-2000 |" in (tmp_path / "diag.md").read_text()
+    md = (tmp_path / "diag.md").read_text()
+    assert "| 1 |" in md and "| 0-5 | 5-2000 |" in md
     # the failure predicate: halfcheetah's is a flip (it never terminates), hopper's its termination function
     obs = torch.zeros(3, 17)
     obs[1, 1], obs[2, 1] = 2.0, -1.0
