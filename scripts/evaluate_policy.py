@@ -24,8 +24,10 @@ def main(argv=None) -> int:
     p.add_argument("run", help="a run folder (or its checkpoint.pt)")
     p.add_argument("--episodes", type=int, default=20)
     p.add_argument("--seed", type=int, default=None,
-                   help="evaluation env seed (default: 10,000,000 + the run's seed; training evaluations use "
-                        "7,000,000 + seed + iteration)")
+                   help="evaluation env seed (default: 10,000,000 + the run's seed). Training evaluations seed "
+                        "episode i of the evaluation after step t 7,000,000 + (seed * 2**20 + t) * episodes + i "
+                        "(torchrl_mlirl.evaluation.evaluation_seed): with --episodes 1 and that seed, the training "
+                        "evaluation's episode i again")
     p.add_argument("--task", default=None, help="override the task of the run's config")
     p.add_argument("--stochastic", action="store_true", help="sample actions instead of tanh(loc)")
     p.add_argument("--which", default="final", choices=["final", "selected"],

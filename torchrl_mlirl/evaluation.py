@@ -66,39 +66,84 @@ def evaluate_policy(
     max_steps: int = 1000,
     keep_rollouts: bool = False,
 ) -> EvalResult:
-    """Run ``num_episodes`` episodes of ``policy`` in the (unbatched) real ``env``.
+    """Run ``num_episodes`` episodes of ``policy`` in the real ``env``: unbatched, one episode after another, or
+    batched (``make_real_env(..., num_envs=n)``, batch size ``[n]``): rounds of ``n`` episodes stepped together, one
+    policy call per step for all (an episode ends at its first ``done``; a round at ``max_steps`` or when all its
+    episodes have ended), the first ``num_episodes`` kept; its ``policy`` runs on the env's device
+    (:func:`torchrl_mlirl.device.cpu_policy`).
 
     ``deterministic=True`` uses the distribution's mode (``tanh(loc)`` for the SAC actor). A ``policy`` of
     ``None`` samples uniformly from the action spec (the random-policy reference). ``keep_rollouts=True`` also
     returns each episode's TensorDict ``[T]`` in ``extra["rollouts"]`` (for diagnostics on the states visited).
     """
-    returns, lengths, rollouts = [], [], []
     mode = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
+    returns, lengths, rollouts = [], [], []
     with set_exploration_type(mode):
-        for _ in range(num_episodes):
-            td = env.rollout(max_steps, policy, break_when_any_done=True, auto_cast_to_device=True)
-            returns.append(float(td["next", "reward"].sum()))
-            lengths.append(int(td.shape[-1]))
-            if keep_rollouts:
-                rollouts.append(td)
-    return EvalResult(returns, lengths, extra={"rollouts": rollouts} if keep_rollouts else {})
+        while len(returns) < num_episodes:
+            if env.batch_size:
+                ret, length, tds = _batched_round(env, policy, max_steps, keep_rollouts)
+            else:
+                td = env.rollout(max_steps, policy, break_when_any_done=True, auto_cast_to_device=True)
+                ret, length, tds = [float(td["next", "reward"].double().sum())], [int(td.shape[-1])], [td]
+            returns += ret
+            lengths += length
+            rollouts += tds if keep_rollouts else []
+    n = num_episodes
+    return EvalResult(returns[:n], lengths[:n], extra={"rollouts": rollouts[:n]} if keep_rollouts else {})
+
+
+def _batched_round(env: EnvBase, policy, max_steps: int, keep_rollouts: bool):
+    """One episode in each copy of the batched ``env``: returns, lengths and (``keep_rollouts``) each copy's
+    TensorDict ``[T_i]``, up to and including its first ``done``."""
+    n = env.batch_size[0]
+    ret = torch.zeros(n, dtype=torch.float64)
+    length = torch.zeros(n, dtype=torch.long)
+    alive = torch.ones(n, dtype=torch.bool)
+    steps = []
+    td = env.reset()
+    for _ in range(max_steps):
+        td = env.rand_action(td) if policy is None else policy(td)
+        td, next_td = env.step_and_maybe_reset(td)
+        ret += td["next", "reward"].reshape(n).double() * alive
+        length += alive
+        alive &= ~td["next", "done"].reshape(n)
+        if keep_rollouts:
+            steps.append(td)
+        if not alive.any():
+            break
+        td = next_td
+    tds = []
+    if keep_rollouts:
+        stacked = torch.stack(steps, dim=1)
+        tds = [stacked[i, : int(length[i])] for i in range(n)]
+    return ret.tolist(), length.tolist(), tds
 
 
 EVAL_SEED_OFFSET = 7_000_000
-"""Env seeds of a training run's evaluations: ``seed + EVAL_SEED_OFFSET + step``, above the datasets' (from
-``DATASET_SEED_BASE`` = 1,000,000) and the demos' (below it)."""
+"""Env seeds of a training run's evaluations start here, above the datasets' (from ``DATASET_SEED_BASE`` =
+1,000,000) and the demos' (below it): :func:`evaluation_seed`."""
+
+EVAL_SEED_STRIDE = 2**20
+"""Evaluation steps per run seed that get initial states of their own (:func:`evaluation_seed`)."""
+
+
+def evaluation_seed(seed: int, step: int, episodes: int) -> int:
+    """The env seed of the first of a training evaluation's ``episodes`` (episode ``i`` has this ``+ i``): runs of
+    different seeds, and one run's evaluations at different ``step``s (< ``EVAL_SEED_STRIDE``), never share an
+    initial state."""
+    return EVAL_SEED_OFFSET + (seed * EVAL_SEED_STRIDE + step) * episodes
 
 
 def training_evaluation(task, policy, demonstrator_return: float, seed: int, step: int, episodes: int) -> dict:
-    """The evaluation every trainer logs: ``episodes`` deterministic real-env episodes of ``policy`` (env seeded
-    ``seed + EVAL_SEED_OFFSET + step``), as ``EvalResult.as_dict`` plus ``percent_of_demonstrator`` and
-    ``d4rl_normalized``. ``task``: a ``TaskSpec``. A policy on another device is scored through a CPU copy (the
-    real env's tensors are CPU tensors)."""
+    """The evaluation every trainer logs: ``episodes`` deterministic real-env episodes of ``policy``, stepped
+    together (``make_real_env(..., num_envs=episodes)``, seeded :func:`evaluation_seed`), as
+    ``EvalResult.as_dict`` plus ``percent_of_demonstrator`` and ``d4rl_normalized``. ``task``: a ``TaskSpec``. A
+    policy on another device is scored through a CPU copy (the real env's tensors are CPU tensors)."""
     from .device import cpu_policy
     from .envs import make_real_env
     from .metrics import percent_of
 
-    env = make_real_env(task.name, seed=seed + EVAL_SEED_OFFSET + step)
+    env = make_real_env(task.name, seed=evaluation_seed(seed, step, episodes), num_envs=episodes)
     try:
         res = evaluate_policy(env, cpu_policy(policy), episodes, deterministic=True)
     finally:

@@ -12,6 +12,8 @@
 4. End to end: SAC updates/s of ``MLIRLTrainer.run_iteration`` (collection, sampling, relabelling, reward phase)
    vs the bare SAC update.
 5. Memory: peak RSS of the trainer's buffers at D4RL medium-expert scale (a fresh process per task).
+6. Real-env evaluation (a trainer's 10 deterministic episodes): the episodes one after another in one env against
+   all of them stepped together (``make_real_env(..., num_envs=10)``, one policy call per step).
 
 Writes JSON and a Markdown table (``benchmarks/throughput/THROUGHPUT.md`` quotes it with the machine's
 conditions):
@@ -456,6 +458,33 @@ def bench_memory(dataset_size: int, rollout_batch: int) -> list[dict]:
     return out
 
 
+# ------------------------------------------------------------------------------------------------ evaluation
+def bench_evaluation(episodes: int, repeats: int, task: str = "halfcheetah") -> dict:
+    """Env steps/s of ``evaluate_policy`` with ``episodes`` deterministic episodes of an (untrained) SAC actor:
+    unbatched, one episode after another, against one batched env of ``episodes`` copies. HalfCheetah never
+    terminates, so every episode runs its 1000 steps in both arms."""
+    from torchrl_mlirl.envs import make_real_env
+    from torchrl_mlirl.evaluation import evaluate_policy
+
+    obs_dim, act_dim = SHAPES[task]
+    actor = make_sac_actor(obs_dim, act_dim)
+    envs = {"one_after_another": make_real_env(task, seed=0), "batched": make_real_env(task, seed=0,
+                                                                                     num_envs=episodes)}
+    times = {k: [] for k in envs}
+    steps = {}
+    for _ in range(repeats):
+        for k, env in envs.items():
+            t = time.perf_counter()
+            res = evaluate_policy(env, actor, episodes)
+            times[k].append(time.perf_counter() - t)
+            steps[k] = sum(res.lengths)
+    out = {"task": task, "episodes": episodes}
+    for k, v in times.items():
+        out[k] = {"median_s": statistics.median(v), "min_s": min(v), "steps_per_s": steps[k] / statistics.median(v)}
+    out["batched_vs_one_after_another"] = out["one_after_another"]["median_s"] / out["batched"]["median_s"]
+    return out
+
+
 # ------------------------------------------------------------------------------------------------ report
 def markdown(res: dict) -> str:
     t = res["threads"]
@@ -525,10 +554,17 @@ def markdown(res: dict) -> str:
             lines.append(f"| {r['task']} | {r['rollout_batch']} × {r['horizon']} | {r['model_capacity']:,} | "
                          f"{r['bytes_per_transition']} | {r['expected_mib']:.0f} | {r['peak_rss_above_start_mib']:.0f} | "
                          f"{r['peak_rss_mib']:.0f} |")
+    if "evaluation" in res:
+        r = res["evaluation"]
+        cell = lambda k: f"{r[k]['steps_per_s']:.0f} ({r[k]['median_s']:.2f} / {r[k]['min_s']:.2f})"
+        lines += ["", f"### 6. Real-env evaluation: {r['episodes']} deterministic {r['task']} episodes of 1000 steps, "
+                  "env steps/s (s median / min)", "", "| one episode after another | all stepped together "
+                  "(`num_envs`) | together / one after another |", "|---|---|---|",
+                  f"| {cell('one_after_another')} | {cell('batched')} | {r['batched_vs_one_after_another']:.2f}× |"]
     return "\n".join(lines) + "\n"
 
 
-SECTIONS = ("sac", "ensemble", "rollouts", "trainer", "memory")
+SECTIONS = ("sac", "ensemble", "rollouts", "trainer", "memory", "evaluation")
 
 
 def main(argv=None) -> int:
@@ -568,6 +604,8 @@ def main(argv=None) -> int:
                                            a.reward_horizon)
     if "memory" in a.only:
         res["memory"] = bench_memory(a.memory_dataset, a.memory_rollout_batch)
+    if "evaluation" in a.only:
+        res["evaluation"] = bench_evaluation(10, max(1, a.repeats // 2))
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.with_suffix(".json").write_text(json.dumps(res, indent=2) + "\n")
