@@ -223,6 +223,44 @@ def test_model_exploitation_diagnostic(hopper_random, tmp_path):
         model_exploitation.main(["--run", str(run), "--world-model", str(tmp_path / "hc_wm.pt"), "--out", str(tmp_path / "x")])
 
 
+def test_coverage_diagnostic(hopper_random, tmp_path):
+    """The nearest-neighbour distances per span of steps to the dataset, the model buffer and initial-state model
+    rollouts, grouped by whether the episode fell; a state in a reference set is at distance 0 from it."""
+    sys.path.insert(0, str(ROOT / "benchmarks" / "diagnostics"))
+    import coverage
+
+    from torchrl_mlirl.checkpoint import atomic_save
+    from torchrl_mlirl.data.build import write_dataset
+    from torchrl_mlirl.modules import FitConfig, GaussianEnsemble, make_sac_actor
+
+    actor = make_sac_actor(11, 3, (16,))
+    run = tmp_path / "run"
+    buffer = hopper_random[:400]["observation"]
+    atomic_save({"sac_loss": {f"actor_network_params.{k}": v for k, v in actor.state_dict().items()},
+                 "model_buffer": {"observation": buffer}, "model_buffer_len": 400,
+                 "config": {"task": "hopper", "num_cells": [16], "method": "oracle"}}, run / "checkpoint.pt")
+    wm = GaussianEnsemble(11, 3, num_members=3, num_elites=2, hidden=(32, 32))
+    wm.fit(hopper_random, FitConfig(max_epochs=2, batch_size=256))
+    wm.save(tmp_path / "wm.pt")
+    write_dataset(hopper_random, tmp_path / "ds", {"task": "hopper"})
+    args = ["--run", str(run), "--world-model", str(tmp_path / "wm.pt"), "--dataset", str(tmp_path / "ds"),
+            "--episodes", "2", "--init-rollouts", "8", "--init-horizon", "20", "--reference-size", "300",
+            "--phases", "0", "5", "2000", "--out", str(tmp_path / "cov")]
+    assert coverage.main(args) == 0
+    res = json.loads((tmp_path / "cov.json").read_text())
+    assert res["reference_size"] <= 300 and res["model_buffer_states"] == 400 and len(res["episodes"]) == 2
+    for e in res["episodes"]:  # an untrained hopper falls within its first steps
+        assert e["fell"] and [s["steps"] for s in e["spans"]][0] == [0, 5]
+        assert all(s[k] >= 0 for s in e["spans"] for k in "DMI")
+    assert res["fell"][0]["episodes"] == 2 and res["stood"] == []
+    assert "| fell (2) |" in (tmp_path / "cov.md").read_text()
+    ref = torch.randn(50, 4)
+    assert coverage.nearest_distance(ref[:7], ref).abs().max() < 1e-3  # cdist's matmul form leaves ~1e-4
+    assert torch.allclose(coverage.nearest_distance(torch.zeros(1, 4), torch.ones(3, 4)), torch.tensor([2.0]))
+    with pytest.raises(ValueError, match="non-empty"):
+        coverage.nearest_distance(ref, torch.zeros(0, 4))
+
+
 def test_train_mlirl_oracle_method(hopper_random, tmp_path):
     import train_mlirl
 

@@ -123,6 +123,10 @@ class MLIRLConfig:
     then the policy that is evaluated, saved as the run's policy and rolled out for the reward phase's agent side
     (the trained actor still collects the SAC rollouts). ``None``: the actor itself. 0.005 averages over ~200
     updates."""
+    bc_coef: float = 0.0
+    """TD3+BC's behaviour-cloning term in the actor's loss, on the dataset rows of each SAC minibatch
+    (``objectives.SACBCLoss``): ``bc_coef · |loss_actor| · mean (tanh(loc(s)) − a)²``; 0.4 is TD3+BC's weight
+    (its α = 2.5). 0: plain ``SACLoss``. Needs ``real_ratio > 0``."""
     num_qvalue_nets: int = 2
     """Critics of ``SACLoss``; the target and the actor's objective take their minimum (2: SAC; 10: SAC-N)."""
     sac_compile: str | None = None

@@ -70,7 +70,7 @@ from ..evaluation import run_summary, training_evaluation
 from ..loggers import log_metrics, make_logger, rewind_logger
 from ..metrics import pearson, spearman
 from ..modules import GaussianEnsemble, make_qvalue, make_reward_model, make_sac_actor, resolve_termination
-from ..objectives import CLARERewardLoss, MLIRLRewardLoss, clare_weights
+from ..objectives import CLARERewardLoss, MLIRLRewardLoss, SACBCLoss, clare_weights
 from ..optim import adam, lr_factor
 from ..protocol import is_eval_iteration
 from ..tasks import get_task
@@ -155,6 +155,9 @@ class MLIRLTrainer:
                              "reward_estimator='mean'")
         lr_factor(cfg.lr_schedule, 0, cfg.num_iters, cfg.lr_final_fraction)  # raises on an unknown schedule
         lr_factor(cfg.reward_lr_schedule, 0, cfg.num_iters, field="reward_lr_schedule")
+        if cfg.bc_coef < 0 or (cfg.bc_coef > 0 and round(cfg.batch_size * cfg.real_ratio) == 0):
+            raise ValueError(f"bc_coef={cfg.bc_coef} needs bc_coef ≥ 0, and > 0 needs dataset rows in each SAC "
+                             f"minibatch (real_ratio {cfg.real_ratio} × batch_size {cfg.batch_size} rounds to 0)")
         if cfg.reward_std is not None and not (math.isfinite(cfg.reward_std) and cfg.reward_std > 0):
             raise ValueError(f"reward_std must be a positive number or None, got {cfg.reward_std!r}")
         self.method = cfg.method
@@ -173,8 +176,10 @@ class MLIRLTrainer:
                                 action_spec=self.actor.spec)
         self.sac_loss.make_value_estimator(gamma=cfg.gamma)
         self.sac_loss.to(self.device)  # its α and target-entropy buffers
-        # the loss the update calls; compiled or not, the parameters and the checkpointed state are self.sac_loss's
-        self._sac_forward = compile_loss(self.sac_loss, cfg.sac_compile)
+        # the loss the update calls (SAC, or SAC with the BC term on the dataset rows); compiled or not, the
+        # parameters and the checkpointed state are self.sac_loss's
+        loss = self.sac_loss if not cfg.bc_coef else SACBCLoss(self.sac_loss, coef=cfg.bc_coef)
+        self._sac_forward = compile_loss(loss, cfg.sac_compile)
         self.target_updater = SoftUpdate(self.sac_loss, tau=cfg.tau)
         # the policy that is evaluated and gives the reward phase's agent side: the actor, or its moving average
         self.policy = self.actor if cfg.actor_ema is None else copy.deepcopy(self.actor).requires_grad_(False)
@@ -324,6 +329,8 @@ class MLIRLTrainer:
         n_model = cfg.batch_size - n_real
         parts.append(self.model_buffer.sample(k * n_model).select(*self.buffer_keys).reshape(k, n_model))
         batch = torch.cat(parts, 1)
+        if cfg.bc_coef:  # the rows whose action is the dataset's, for SACBCLoss
+            batch.set("real", (torch.arange(cfg.batch_size, device=batch.device) < n_real).expand(k, -1))
         # ML-IRL relabels the minibatches with the current r_θ (stored rewards go stale as θ moves); the oracle's
         # stored rewards are the true ones and never go stale.
         batch = batch if self.relabel is None else self.relabel(batch)
@@ -508,7 +515,8 @@ class MLIRLTrainer:
                 st["sac_updates"] += 1
             done += chunk.shape[0]
         t_sac = time.perf_counter()
-        logs.update({k: float(out[k]) for k in ("loss_actor", "loss_qvalue", "loss_alpha", "alpha", "entropy")})
+        logs.update({k: float(out[k]) for k in ("loss_actor", "loss_qvalue", "loss_alpha", "alpha", "entropy",
+                                                 "loss_bc", "bc_mse") if k in out.keys()})
         if self.learns_reward and st["iteration"] % cfg.reward_every == 0:
             logs["reward_lr"] = cfg.reward_lr * lr_factor(cfg.reward_lr_schedule, st["iteration"], cfg.num_iters)
             for group in self.reward_optim.param_groups:

@@ -73,11 +73,12 @@ def compile_loss(loss_module: LossModule, backend: str | None):
 
 def sac_step(loss_module: SACLoss, optimizer: torch.optim.Optimizer, target_updater: SoftUpdate,
              batch: TensorDict) -> TensorDict:
-    """One SAC update: actor, critics and α in a single backward (their gradients do not interact: the actor
-    loss uses detached critic parameters and the α loss a detached log-prob), then the target update.
-    ``loss_module`` may be the :func:`compile_loss` wrapper of the ``SACLoss`` that ``target_updater`` tracks."""
+    """One SAC update: every ``loss_*`` term of ``loss_module`` (actor, critics, α, and ``SACBCLoss``'s BC term) in
+    a single backward (their gradients do not interact: the actor loss uses detached critic parameters and the α
+    loss a detached log-prob), then the target update. ``loss_module`` may be the :func:`compile_loss` wrapper of
+    the ``SACLoss`` (or of a loss around it) that ``target_updater`` tracks."""
     out = loss_module(batch)
-    loss = out["loss_actor"] + out["loss_qvalue"] + out["loss_alpha"]
+    loss = sum(out[k] for k in out.keys() if k.startswith("loss_"))
     optimizer.zero_grad(set_to_none=True)
     loss.backward()
     optimizer.step()
