@@ -8,8 +8,9 @@ One iteration:
 2. ``sac_updates_per_iter`` SAC (TorchRL ``SACLoss``) updates on minibatches that mix model transitions and real
    dataset transitions (``real_ratio``), drawn ``SAMPLE_CHUNK`` at a time and relabelled at sample time with the
    *current* ``r_θ(s, a) − λ·U(s, a)`` (``U = 0`` for real data; ``c·r_θ`` with ``reward_std``, which holds r_θ's
-   spread over the data fixed). **The dataset's true reward is never stored in
-   the buffers**: it is kept apart for the evaluation metrics only;
+   spread over the data fixed); with ``bc_coef``, ``SACBCLoss`` adds TD3+BC's behaviour-cloning term on the real
+   rows. **The dataset's true reward is never stored in the buffers**: it is kept apart for the evaluation metrics
+   only;
 3. every ``reward_every`` iterations, ``reward_steps`` steps of ``MLIRLRewardLoss``: the expert side from the demos,
    the agent side from model rollouts of the current policy started at the demos' initial states (or from the
    model buffer). With ``method="clare"``, ``CLARERewardLoss`` instead (CLARE: the demos and the
