@@ -96,7 +96,11 @@ class SACBCLoss(LossModule):
         m = mask.reshape(-1).to(torch.float32)
         if m.sum() == 0:
             raise ValueError("SACBCLoss got a minibatch without dataset rows (the mask is all False): set real_ratio > 0")
-        loc = self.loc_module(tensordict.select(keys.observation).copy()).get(keys.loc)
+        # SACLoss's actor loss writes the (grad-carrying) loc of these observations into the batch: reuse it rather
+        # than run the actor a second time; a batch it did not write into gets its own forward
+        loc = tensordict.get(keys.loc, None)
+        if loc is None or not loc.requires_grad:
+            loc = self.loc_module(tensordict.select(keys.observation)).get(keys.loc)
         sq = (torch.tanh(loc) - tensordict.get(keys.action)).pow(2).mean(-1).reshape(-1)
         mse = (sq * m).sum() / m.sum()
         out.set("loss_bc", self.coef * out.get("loss_actor").detach().abs() * mse)
