@@ -1,3 +1,5 @@
+from types import SimpleNamespace
+
 import pytest
 import torch
 from torchrl.collectors import Collector
@@ -163,3 +165,25 @@ def test_model_reward_head_for_oracle():
     env = EnsembleModelEnv(m, hopper_starts(), [4], use_model_reward=True)
     td = env.rollout(2, break_when_any_done=False)
     assert torch.allclose(td["next", "reward"], torch.full((4, 2, 1), 2.5), atol=1e-3)
+
+
+def test_rollout_until_done_masks_each_row_up_to_its_first_end_and_never_resets():
+    from tensordict import TensorDict
+
+    from torchrl_mlirl.envs import rollout_until_done
+
+    starts = hopper_starts(3)
+    starts[:, 0] = torch.tensor([0.75, 1.25, 1.45])  # heights that fall below 0.7 at steps 0, 2 and 3 (dz = -0.2)
+    env = EnsembleModelEnv(drifting_model(dz=-0.2), hopper_starts(), [3], termination="hopper", seed=0)
+    td = env.reset(TensorDict(observation=starts, batch_size=[3]), set_state=True)
+    out = rollout_until_done(env, env.rand_action, td, max_steps=10)
+    assert out.shape == (3, 4)  # stopped at the step where the last row ended
+    assert torch.equal(out["mask"], torch.tensor([[True, False, False, False], [True, True, True, False],
+                                                  [True, True, True, True]]))
+    # an ended row is stepped on from where it ended, not reset to a start state
+    z = out["observation"][..., 0]
+    assert torch.allclose(z, starts[:, :1] - 0.2 * torch.arange(4), atol=1e-2)
+    assert torch.equal(out["observation"][:, 1:], out["next", "observation"][:, :-1])
+    assert rollout_until_done(env, env.rand_action, td, max_steps=2).shape == (3, 2)
+    with pytest.raises(ValueError, match="one-dimensional batch"):
+        rollout_until_done(SimpleNamespace(batch_size=torch.Size([2, 3])), env.rand_action, td, max_steps=2)

@@ -51,23 +51,14 @@ def initial_state_rollouts(world_model, actor, inits: torch.Tensor, horizon: int
     from tensordict import TensorDict
     from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-    from torchrl_mlirl.envs import EnsembleModelEnv
+    from torchrl_mlirl.envs import EnsembleModelEnv, rollout_until_done
 
     env = EnsembleModelEnv(world_model, inits, [inits.shape[0]], termination, seed=seed, uncertainty_kinds=())
     td = env.reset(TensorDict(observation=inits, batch_size=env.batch_size), set_state=True)
-    live = torch.ones(inits.shape[0], dtype=torch.bool)
-    states, lengths = [], torch.zeros(inits.shape[0], dtype=torch.long)
     with set_exploration_type(ExplorationType.RANDOM):
-        for _ in range(horizon):
-            td = actor(td)
-            states.append(td["observation"][live])
-            lengths += live.long()
-            td = env.step(td)
-            live &= ~td["next", "done"].squeeze(-1)
-            if not live.any():
-                break
-            td = td["next"].select("observation")
-    return torch.cat(states), lengths
+        steps = rollout_until_done(env, actor, td, horizon)
+    mask = steps["mask"]
+    return steps["observation"].transpose(0, 1)[mask.T], mask.sum(1)  # time-major: step 0 of every rollout first
 
 
 def main(argv=None) -> int:

@@ -63,7 +63,7 @@ def model_states(runs: list[str], world_model: str, termination: str | None, sta
     from tensordict import TensorDict
     from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-    from torchrl_mlirl.envs import EnsembleModelEnv
+    from torchrl_mlirl.envs import EnsembleModelEnv, rollout_until_done
     from torchrl_mlirl.envs.termination import get_termination_fn
     from torchrl_mlirl.evaluation import load_actor
     from torchrl_mlirl.modules import GaussianEnsemble, TerminationPredictor
@@ -79,19 +79,17 @@ def model_states(runs: list[str], world_model: str, termination: str | None, sta
         for mode in (ExplorationType.DETERMINISTIC, ExplorationType.RANDOM):
             env = EnsembleModelEnv(wm, starts, [n], termination=ends, uncertainty_kinds=(), seed=seed + i)
             td = env.reset(TensorDict(observation=starts, batch_size=[n]), set_state=True)
-            live, hand_ended = torch.ones(n, dtype=torch.bool), torch.zeros(n, dtype=torch.bool)
             with set_exploration_type(mode):
-                for _ in range(steps):
-                    td = env.step(actor(td))
-                    nxt = td["next", "observation"]
-                    terminal = hand(nxt).squeeze(-1)
-                    states.append(nxt[live])
-                    flags.append(terminal[live])
-                    hand_ended |= live & terminal
-                    live &= ~td["next", "done"].reshape(n)
-                    td = td["next"].select("observation")
+                out = rollout_until_done(env, actor, td, steps)
+            valid = out["mask"]
+            nxt = out["next", "observation"]
+            terminal = hand(nxt.flatten(0, 1)).reshape(valid.shape)
+            states.append(nxt.transpose(0, 1)[valid.T])  # time-major, as the steps were taken
+            flags.append(terminal.T[valid.T])
+            hand_ended = (terminal & valid).any(1)
+            ended = (out["next", "done"].reshape(valid.shape) & valid).any(1)
             counts.append({"run": run, "mode": str(mode).split(".")[-1].lower(),
-                           "ended_by_hand_written": int(hand_ended.sum()), "ended": int((~live).sum())})
+                           "ended_by_hand_written": int(hand_ended.sum()), "ended": int(ended.sum())})
     return torch.cat(states), torch.cat(flags), counts
 
 

@@ -1,9 +1,10 @@
-"""The model-based env, its reward transforms, termination functions and the real env."""
+"""The model-based env, its reward transforms, termination functions, rollouts without resets and the real env."""
 
 from .learned_reward import LearnedReward
 from .model_env import TERMINATION_RULES, EnsembleModelEnv
 from .penalty import PENALTY_KINDS, UncertaintyPenalty, compute_uncertainty, pair_uncertainty
 from .real_env import make_real_env
+from .rollout import rollout_until_done
 from .termination import get_termination_fn
 
 __all__ = [
@@ -16,4 +17,5 @@ __all__ = [
            "get_termination_fn",
            "pair_uncertainty",
            "make_real_env",
+           "rollout_until_done",
 ]

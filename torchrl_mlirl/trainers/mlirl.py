@@ -66,7 +66,7 @@ from ..config import MODEL_BASED_METHODS, MLIRLConfig, upgrade_config
 from ..data.datasets import validate_transitions
 from ..data.demos import ExpertDemos
 from ..device import resolve_device, restore_generator
-from ..envs import EnsembleModelEnv, LearnedReward, UncertaintyPenalty, pair_uncertainty
+from ..envs import EnsembleModelEnv, LearnedReward, UncertaintyPenalty, pair_uncertainty, rollout_until_done
 from ..evaluation import run_summary, training_evaluation
 from ..loggers import log_metrics, make_logger, rewind_logger
 from ..metrics import pearson, spearman
@@ -355,21 +355,9 @@ class MLIRLTrainer:
                                                                                                  "action")
         env = self.agent_env
         td = env.reset(TensorDict(observation=self._reward_starts, batch_size=env.batch_size), set_state=True)
-        obs, act, alive = [], [], []
-        live = torch.ones(env.batch_size, dtype=torch.bool, device=self.device)
         with set_exploration_type(ExplorationType.RANDOM):
-            for _ in range(cfg.reward_horizon):  # stops early once every rollout has ended
-                td = self.policy(td)
-                obs.append(td["observation"])
-                act.append(td["action"])
-                alive.append(live.clone())  # valid up to and including the step that ends a rollout
-                td = env.step(td)
-                live &= ~td["next", "done"].squeeze(-1)
-                if not live.any():
-                    break
-                td = td["next"].select("observation")
-        return TensorDict(observation=torch.stack(obs, 1), action=torch.stack(act, 1), mask=torch.stack(alive, 1),
-                          batch_size=[env.batch_size[0], len(obs)])
+            steps = rollout_until_done(env, self.policy, td, cfg.reward_horizon)
+        return steps.select("observation", "action", "mask")
 
     def expert_batch(self) -> TensorDict:
         T = self.cfg.reward_horizon
@@ -454,18 +442,10 @@ class MLIRLTrainer:
         with torch.random.fork_rng(devices=[]), set_exploration_type(ExplorationType.DETERMINISTIC):
             env.set_seed(self.cfg.seed + 2)
             td = env.reset(TensorDict(observation=self._estimate_starts, batch_size=[n]), set_state=True)
-            dev = self.device
-            ret, length = torch.zeros(n, device=dev), torch.zeros(n, device=dev)
-            live = torch.ones(n, dtype=torch.bool, device=dev)
-            for _ in range(self.task.max_episode_steps or 1000):
-                td = env.step(self.policy(td))
-                ret += td["next", "reward"].reshape(n) * live
-                length += live
-                live &= ~td["next", "done"].reshape(n)
-                if not live.any():
-                    break
-                td = td["next"].select("observation")
-        return {"model_return": float(ret.mean()), "model_length": float(length.mean())}
+            steps = rollout_until_done(env, self.policy, td, self.task.max_episode_steps or 1000)
+        mask = steps["mask"]
+        ret = (steps["next", "reward"].reshape(mask.shape) * mask).sum(1)
+        return {"model_return": float(ret.mean()), "model_length": float(mask.sum(1).float().mean())}
 
     def evaluate(self) -> dict:
         st = self.state
