@@ -59,7 +59,7 @@ def rollout_until_done(env: EnvBase, policy: Callable[[TensorDictBase], TensorDi
     steps = []
     for _ in range(max_steps):
         td = env.step(policy(td))
-        td["mask"] = live.clone()
+        td["mask"] = live  # live is rebound below, never changed in place
         steps.append(td)
         live = live & ~td["next", "done"].reshape(n)
         if not live.any():
