@@ -25,6 +25,7 @@ from pathlib import Path
 
 import torch
 from tensordict import TensorDict
+from throughput import batch
 from torchrl.objectives import SACLoss
 
 from torchrl_mlirl.modules import make_qvalue, make_sac_actor
@@ -33,13 +34,11 @@ from torchrl_mlirl.objectives import SACBCLoss
 OBS, ACT, BATCH = 17, 6, 256
 
 
-def batch() -> TensorDict:
-    n = BATCH
-    return TensorDict(observation=torch.randn(n, OBS), action=torch.rand(n, ACT) * 2 - 1, real=torch.arange(n) < n // 2,
-                      next=TensorDict(observation=torch.randn(n, OBS), reward=torch.randn(n, 1),
-                                      done=torch.zeros(n, 1, dtype=torch.bool),
-                                      terminated=torch.zeros(n, 1, dtype=torch.bool), batch_size=[n]),
-                      batch_size=[n])
+def bc_batch() -> TensorDict:
+    """``throughput.batch`` at walker2d shapes, its first half marked as dataset rows (the BC term's)."""
+    b = batch(OBS, ACT, BATCH)
+    b["real"] = torch.arange(BATCH) < BATCH // 2
+    return b
 
 
 class SecondForward(torch.nn.Module):
@@ -77,7 +76,7 @@ def main(argv=None) -> int:
     ms = {k: [] for k in arms}
     for _ in range(a.repeats):
         for name, loss in arms.items():
-            batches = [batch() for _ in range(a.updates)]
+            batches = [bc_batch() for _ in range(a.updates)]
             t = time.perf_counter()
             for b in batches:
                 out = loss(b)
