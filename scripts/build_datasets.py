@@ -35,7 +35,7 @@ from torchrl_mlirl.dataset_builder import (
 from torchrl_mlirl.trainers.sac import OnlineSACConfig
 
 
-def main(argv=None) -> int:
+def parse_args(argv=None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--tasks", nargs="+", default=["hopper", "halfcheetah", "walker2d"])
     p.add_argument("--experts", default=None, help="folder holding <task>_*.npz expert actors (or one .npz)")
@@ -51,6 +51,11 @@ def main(argv=None) -> int:
     p.add_argument("--random-size", type=int, default=200_000)
     p.add_argument("--target-fraction", type=float, default=1 / 3)
     p.add_argument("--sac-frames", type=int, default=1_000_000, help="upper bound of the SAC run's env steps")
+    p.add_argument("--sac-utd", type=float, default=1.0,
+                   help="SAC gradient updates per env step (D4RL's rlkit SAC: 1). Below 1 the run needs more env "
+                        "steps to reach the medium target, so medium-replay, its replay buffer, grows: hopper's "
+                        "buffer is 66k transitions at 1 against D4RL's ~402k; build such a variant under its own "
+                        "--cache-dir and --manifest-dir")
     p.add_argument("--sac-eval-every", type=int, default=5_000)
     p.add_argument("--sac-eval-episodes", type=int, default=10)
     p.add_argument("--sac-eval-every-near-target", type=int, default=1_000)
@@ -64,19 +69,35 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
     a = p.parse_args(argv)
+    if not a.sac_utd > 0:
+        p.error(f"--sac-utd must be > 0 (got {a.sac_utd}): SAC without updates never reaches the medium target")
+    if a.sac_utd != 1.0 and a.manifest_dir == "benchmarks/datasets":
+        p.error("--sac-utd other than 1 builds a variant: give it its own --manifest-dir (and --cache-dir), so that "
+                "the committed manifests and medium policies in benchmarks/datasets stay as they are")
+    if not a.table_only and not a.experts:
+        p.error("--experts is required to build")
+    return a
+
+
+def build_config(a: argparse.Namespace) -> BuildConfig:
+    """The ``BuildConfig`` that the parsed command line asks for."""
+    sac = OnlineSACConfig(eval_every=a.sac_eval_every, eval_episodes=a.sac_eval_episodes,
+                          eval_every_near_target=a.sac_eval_every_near_target, num_threads=a.threads,
+                          confirm_episodes=a.sac_confirm_episodes, target_tolerance=a.target_tolerance,
+                          utd=a.sac_utd)
+    return BuildConfig(expert_size=a.expert_size, medium_size=a.medium_size, random_size=a.random_size,
+                       target_fraction=a.target_fraction, sac_total_frames=a.sac_frames, sac=sac, seed=a.seed,
+                       stages=tuple(a.stages), medium_policy=a.medium_policy)
+
+
+def main(argv=None) -> int:
+    a = parse_args(argv)
     if a.table_only:
         atomic_write_text(datasets_table(a.manifest_dir), Path(a.manifest_dir) / "DATASETS.md")
         return 0
-    if not a.experts:
-        p.error("--experts is required to build")
     if a.threads:
         torch.set_num_threads(a.threads)
-    sac = OnlineSACConfig(eval_every=a.sac_eval_every, eval_episodes=a.sac_eval_episodes,
-                          eval_every_near_target=a.sac_eval_every_near_target, num_threads=a.threads,
-                          confirm_episodes=a.sac_confirm_episodes, target_tolerance=a.target_tolerance)
-    cfg = BuildConfig(expert_size=a.expert_size, medium_size=a.medium_size, random_size=a.random_size,
-                      target_fraction=a.target_fraction, sac_total_frames=a.sac_frames, sac=sac, seed=a.seed,
-                      stages=tuple(a.stages), medium_policy=a.medium_policy)
+    cfg = build_config(a)
     for task in a.tasks:
         ref_file = Path(a.reference_dir) / f"{task}.json" if a.reference_dir else None
         reference = json.loads(ref_file.read_text()) if ref_file is not None and ref_file.is_file() else None

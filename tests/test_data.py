@@ -47,6 +47,12 @@ def test_builder_end_to_end_and_rerun_skips(experts_dir, tmp_path):
     m2 = build_task("hopper", experts_dir, cache, tiny_build_config())
     assert os.path.getmtime(cache / "hopper" / "medium" / "info.json") == stamp
     assert m2["datasets"] == m["datasets"]
+    # the replay buffer records the SAC run's update-to-data ratio; a build asking for another one is refused
+    assert m["datasets"]["medium-replay"]["sac_utd"] == 0.2
+    other = tiny_build_config()
+    other.sac.utd = 0.5
+    with pytest.raises(ValueError, match="utd 0.2, not the 0.5"):
+        build_task("hopper", experts_dir, cache, other)
     # a lost manifest is rebuilt from the datasets' own info.json
     os.remove(cache / "hopper" / "manifest.json")
     m3 = build_task("hopper", experts_dir, cache, tiny_build_config())

@@ -719,3 +719,15 @@ def test_learned_termination_diagnostic_scores_model_states(hopper_random, tmp_p
     (v,) = res["variants"]
     assert v["faces"] and v["fit_report"]["faces"] and set(v["model_states"]) == {"precision", "recall", "f1"}
     assert "model states" in out.with_suffix(".md").read_text()
+
+
+def test_build_datasets_cli_passes_the_sac_utd_and_guards_variants(capsys):
+    import build_datasets
+
+    a = build_datasets.parse_args(["--experts", "x", "--sac-utd", "0.25", "--manifest-dir", "/tmp/variant"])
+    assert build_datasets.build_config(a).sac.utd == 0.25
+    assert build_datasets.build_config(build_datasets.parse_args(["--experts", "x"])).sac.utd == 1.0
+    for bad, says in ((["--sac-utd", "0"], "must be > 0"), (["--sac-utd", "0.25"], "own --manifest-dir")):
+        with pytest.raises(SystemExit):
+            build_datasets.parse_args(["--experts", "x", *bad])
+        assert says in capsys.readouterr().err

@@ -173,6 +173,11 @@ def build_task(
         expert = load_expert(expert_path, spec.name, stochastic=True)
         rollout_stage("expert", torch_policy_fn(expert, True), cfg.expert_size, {"policy": "expert (stochastic)"})
 
+    if "medium-replay" in need and dataset_exists(root / "medium-replay"):
+        built_utd = _read_json(root / "medium-replay" / "info.json").get("sac_utd", 1.0)  # earlier builds: 1
+        if built_utd != cfg.sac.utd:
+            raise ValueError(f"{root / 'medium-replay'} is the buffer of a SAC run with utd {built_utd}, not the "
+                             f"{cfg.sac.utd} asked for: build this variant under another cache_dir")
     policy_file = medium_policy_file(cfg.medium_policy, spec.name) if cfg.medium_policy else None
     if policy_file is not None and "medium-replay" in need:
         need.discard("medium-replay")
@@ -239,7 +244,7 @@ def build_task(
                 td["episode"] = episode_ids(td["next", "done"])
                 eps = episodes_from(td)
                 info = {"task": spec.name, "dataset": "medium-replay", "size": td.shape[0],
-                        "policy": "SAC replay buffer", **episode_stats(eps), **replay_run}
+                        "policy": "SAC replay buffer", "sac_utd": sac_cfg.utd, **episode_stats(eps), **replay_run}
                 write_dataset(td, root / "medium-replay", {**info, "episodes": eps})
                 manifest["datasets"]["medium-replay"] = info
             save_manifest()
@@ -280,7 +285,9 @@ def datasets_table(manifest_dir: str | os.PathLike) -> str:
             got = m["datasets"].get("medium", {}).get("return_mean")
             confirmed = (f", confirmed {mp['confirmed_return']:.1f} over {mp['confirmed_episodes']} episodes"
                          if "confirmed_return" in mp else "")
-            notes.append(f"- {m['task']}: SAC stopped after {mp['sac_frames']} steps when its stochastic evaluation "
+            utd = m.get("config", {}).get("sac", {}).get("utd", 1.0)
+            notes.append(f"- {m['task']}: SAC stopped after {mp['sac_frames']} steps"
+                         + (f" ({utd} updates per step)" if utd != 1.0 else "") + " when its stochastic evaluation "
                          f"({mp['return_stochastic']:.1f}{confirmed}; deterministic {mp['return_deterministic']:.1f}) "
                          f"reached the target {mp['target_return']:.1f} (1/3 of the expert dataset's "
                          f"{mp['expert_return']:.1f})"
