@@ -9,7 +9,7 @@ from tensordict import TensorDict
 from torchrl_mlirl.data.build import DATASET_SEED_BASE
 from torchrl_mlirl.data.datasets import load_d4rl_hdf5, load_transitions, validate_transitions
 from torchrl_mlirl.data.demos import DEMO_SEED_LIMIT, ExpertDemos
-from torchrl_mlirl.dataset_builder import BuildConfig, build_task, manifest_differences
+from torchrl_mlirl.dataset_builder import BuildConfig, build_task, datasets_table, manifest_differences
 from torchrl_mlirl.trainers.sac import OnlineSACConfig
 
 
@@ -49,6 +49,7 @@ def test_builder_end_to_end_and_rerun_skips(experts_dir, tmp_path):
     assert m2["datasets"] == m["datasets"]
     # the replay buffer records the SAC run's update-to-data ratio; a build asking for another one is refused
     assert m["datasets"]["medium-replay"]["sac_utd"] == 0.2
+    assert "(0.2 updates per step)" in datasets_table(man)
     other = tiny_build_config()
     other.sac.utd = 0.5
     with pytest.raises(ValueError, match="utd 0.2, not the 0.5"):
