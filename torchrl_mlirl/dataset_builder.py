@@ -218,7 +218,8 @@ def build_task(
                 )
             weights = trainer.actor.state_dict()
             last = st["history"][-1]
-            run = {"sac_frames": st["frames"], "sac_updates": st["updates"], "eval_history": st["history"]}
+            run = {"sac_frames": st["frames"], "sac_updates": st["updates"], "sac_utd": sac_cfg.utd,
+                   "eval_history": st["history"]}
             if kept is None:
                 atomic_save(weights, sac_dir / "medium_policy.pt")
                 if manifest_dir is not None:
@@ -285,7 +286,7 @@ def datasets_table(manifest_dir: str | os.PathLike) -> str:
             got = m["datasets"].get("medium", {}).get("return_mean")
             confirmed = (f", confirmed {mp['confirmed_return']:.1f} over {mp['confirmed_episodes']} episodes"
                          if "confirmed_return" in mp else "")
-            utd = m.get("config", {}).get("sac", {}).get("utd", 1.0)
+            utd = mp.get("sac_utd", 1.0)  # manifests written before the option: 1
             notes.append(f"- {m['task']}: SAC stopped after {mp['sac_frames']} steps"
                          + (f" ({utd} updates per step)" if utd != 1.0 else "") + " when its stochastic evaluation "
                          f"({mp['return_stochastic']:.1f}{confirmed}; deterministic {mp['return_deterministic']:.1f}) "
