@@ -71,7 +71,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     a = p.parse_args(argv)
     if not a.sac_utd > 0:
         p.error(f"--sac-utd must be > 0 (got {a.sac_utd}): SAC without updates never reaches the medium target")
-    if a.sac_utd != 1.0 and a.manifest_dir == "benchmarks/datasets":
+    committed = Path(p.get_default("manifest_dir")).resolve()
+    if a.sac_utd != 1.0 and a.manifest_dir and Path(a.manifest_dir).resolve() == committed:
         p.error("--sac-utd other than 1 builds a variant: give it its own --manifest-dir (and --cache-dir), so that "
                 "the committed manifests and medium policies in benchmarks/datasets stay as they are")
     if not a.table_only and not a.experts:
